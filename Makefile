@@ -1,0 +1,37 @@
+# Super4DR: `make demo` and `make test` are the quick start; both set up .venv on first use.
+SHELL := /bin/bash
+PYTHON ?= python3.11
+VENV := .venv
+PY := $(VENV)/bin/python
+# Every ROS process started from here runs with loopback-only discovery (config/ros_env.sh).
+ROSENV := source config/ros_env.sh && export AMENT_PREFIX_PATH="$(CURDIR)/$(VENV)$${AMENT_PREFIX_PATH:+:$$AMENT_PREFIX_PATH}" && export PATH="$(CURDIR)/$(VENV)/bin:$$PATH"
+PROJECT_SOURCES := $(shell find super4dr_core super4dr_ros msg_adapters -name '*.py' -o -name '*.xml' -o -name '*.yaml' 2>/dev/null) \
+	$(wildcard config/* launch/* scripts/* resource/*) setup.py setup.cfg package.xml
+DATA ?= ../shared/data/vod_radar_xyz
+
+.PHONY: setup demo test bench clean
+setup: $(VENV)/.project-stamp
+
+$(VENV)/.deps-stamp: requirements.txt
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -r requirements.txt
+	touch $@
+
+# Non-editable install: pip only installs data_files (ament index marker, lib/ shims, share/) that way.
+$(VENV)/.project-stamp: $(VENV)/.deps-stamp $(PROJECT_SOURCES)
+	$(PY) -m pip install -q --no-deps --no-build-isolation .
+	rm -rf build *.egg-info
+	touch $@
+
+demo: setup
+	$(ROSENV) && $(PY) scripts/demo.py --out out/demo
+
+test: setup
+	$(ROSENV) && $(PY) -m pytest -q test
+
+bench: setup
+	$(ROSENV) && $(PY) bench/bench_odometry.py --data $(DATA) && $(PY) bench/bench_node_latency.py
+
+clean:
+	rm -rf $(VENV) out build *.egg-info

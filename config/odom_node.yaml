@@ -1,0 +1,51 @@
+# Parameters of odom_node (node name super4dr_odometry). Names mirror the core config (super4dr_core.pipeline).
+# Use: odom_node --ros-args --params-file config/odom_node.yaml
+super4dr_odometry:
+  ros__parameters:
+    estimator: geometric          # the paper's teacher; 'learned' comes with the network issue
+    preprocess:
+      min_range_m: 1.0
+      max_range_m: 100.0
+      min_height_m: -3.0          # paper Sec. V: keep points within [-3, 3] m
+      max_height_m: 3.0
+      min_points: 10              # sparser scans are skipped; the motion model carries the pose
+    registration:
+      max_iterations: 40
+      convergence_m: 0.001
+      initial_threshold_m: 2.0    # correspondence threshold before the adaptive estimate exists
+      min_threshold_m: 0.3
+      max_threshold_m: 3.0
+      min_motion_m: 0.1
+      local_map_scans: 60
+      min_correspondences: 8
+    doppler:                      # used only when clouds carry radial velocity
+      enabled: true
+      inlier_threshold_mps: 0.25
+      ransac_iterations: 60
+      min_inliers: 8
+      min_inlier_ratio: 0.3
+      max_residual_rms_mps: 0.2
+      dynamic_threshold_mps: 0.5  # points disagreeing more with the ego-motion are movers and dropped
+      max_prior_deviation_m: 0.5
+      seed: 0
+    fields:
+      x: x
+      y: y
+      z: z
+      velocity: ""                # empty: first match of velocity_aliases
+      rcs: ""
+      velocity_aliases: [v_r, doppler, velocity, vel, radial_velocity, vr, v_radial, rrv, range_rate]
+      rcs_aliases: [rcs, RCS, power, intensity, snr, SNR, amplitude]
+    frames:
+      odom: odom
+      base: base_link
+    extrinsics:
+      base_radar: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]   # T_base_radar: x y z qx qy qz qw
+    map:
+      voxel_size_m: 0.3
+      max_voxels: 200000          # bounded memory: farthest voxels go first
+      publish_period_s: 1.0
+    output:
+      dir: out/odometry           # ~/save_map writes map.ply, trajectory.tum, config.yaml here
+    input:
+      qos: sensor_data            # or 'reliable'

@@ -1,0 +1,97 @@
+"""nav_msgs/Odometry and nav_msgs/Path builders, and Odometry -> pose."""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+
+from msg_adapters.factory import MessageFactory, default_factory
+from msg_adapters.header import build_header, stamp_to_ns
+from super4dr_core.geometry import matrix_to_quat, pose_from_xyz_quat
+
+__all__ = ["build_odometry", "build_path", "build_pose", "odometry_to_pose", "stamp_to_ns"]
+
+
+def build_pose(T: np.ndarray, factory: MessageFactory) -> Any:
+    """geometry_msgs/Pose from a 4x4 transform."""
+    q = matrix_to_quat(T[:3, :3])
+    return factory.make(
+        "geometry_msgs/msg/Pose",
+        position=factory.make("geometry_msgs/msg/Point", x=float(T[0, 3]), y=float(T[1, 3]), z=float(T[2, 3])),
+        orientation=factory.make(
+            "geometry_msgs/msg/Quaternion", x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])
+        ),
+    )
+
+
+def _vector3(v: np.ndarray, factory: MessageFactory) -> Any:
+    return factory.make("geometry_msgs/msg/Vector3", x=float(v[0]), y=float(v[1]), z=float(v[2]))
+
+
+def build_odometry(
+    T_frame_child: np.ndarray,
+    stamp_ns: int,
+    frame_id: str,
+    child_frame_id: str,
+    factory: MessageFactory | None = None,
+    *,
+    pose_covariance: np.ndarray | None = None,
+    linear_velocity: np.ndarray | None = None,
+    angular_velocity: np.ndarray | None = None,
+    twist_covariance: np.ndarray | None = None,
+) -> Any:
+    """Odometry: pose of `child_frame_id` in `frame_id`; twist in the child frame (REP 105).
+
+    Covariances are 6x6 in (x, y, z, rot x, rot y, rot z) order; an unestimated twist gets -1 in its first
+    covariance element (the ROS convention for "not estimated").
+    """
+    factory = factory or default_factory()
+    pose_cov = np.zeros(36) if pose_covariance is None else np.asarray(pose_covariance, np.float64).reshape(36)
+    if twist_covariance is None:
+        twist_cov = np.zeros(36)
+        if linear_velocity is None:
+            twist_cov[0] = -1.0
+    else:
+        twist_cov = np.asarray(twist_covariance, np.float64).reshape(36)
+    zero = np.zeros(3)
+    return factory.make(
+        "nav_msgs/msg/Odometry",
+        header=build_header(stamp_ns, frame_id, factory),
+        child_frame_id=child_frame_id,
+        pose=factory.make("geometry_msgs/msg/PoseWithCovariance", pose=build_pose(T_frame_child, factory),
+                          covariance=pose_cov),
+        twist=factory.make(
+            "geometry_msgs/msg/TwistWithCovariance",
+            twist=factory.make(
+                "geometry_msgs/msg/Twist",
+                linear=_vector3(zero if linear_velocity is None else linear_velocity, factory),
+                angular=_vector3(zero if angular_velocity is None else angular_velocity, factory),
+            ),
+            covariance=twist_cov,
+        ),
+    )
+
+
+def build_path(
+    poses: Sequence[np.ndarray], stamps_ns: Sequence[int], frame_id: str, factory: MessageFactory | None = None
+) -> Any:
+    """nav_msgs/Path of PoseStamped in `frame_id`; the path header carries the last stamp."""
+    factory = factory or default_factory()
+    stamped = [
+        factory.make("geometry_msgs/msg/PoseStamped", header=build_header(s, frame_id, factory),
+                     pose=build_pose(T, factory))
+        for T, s in zip(poses, stamps_ns)
+    ]
+    last = int(stamps_ns[-1]) if len(stamps_ns) else 0
+    return factory.make("nav_msgs/msg/Path", header=build_header(last, frame_id, factory), poses=stamped)
+
+
+def odometry_to_pose(msg: Any) -> tuple[int, np.ndarray]:
+    """(stamp_ns, T_frame_child) of an Odometry message (rclpy or rosbags)."""
+    p = msg.pose.pose
+    T = pose_from_xyz_quat(
+        np.array([p.position.x, p.position.y, p.position.z]),
+        np.array([p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w]),
+    )
+    return stamp_to_ns(msg.header.stamp), T

@@ -1,0 +1,130 @@
+"""`super4dr` command line: odometry, eval, replay, topics. Heavy imports are deferred into each command."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from super4dr_core.errors import Super4DRError
+
+
+def _cmd_odometry(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from super4dr_core.config import dump_yaml, from_dict, load_yaml
+    from super4dr_core.eval.trajectory import evaluate_odometry
+    from super4dr_core.io.bags import BagReader
+    from super4dr_core.pipeline import OdometryPipeline, PipelineConfig
+    from super4dr_core.types import Trajectory
+
+    config = load_yaml(PipelineConfig, args.config) if args.config else from_dict(PipelineConfig, {})
+    config.output.dir = str(args.out)
+    pipeline = OdometryPipeline(config)
+    out = Path(args.out)
+    with BagReader(args.bag) as bag:
+        total = bag.count(args.topic)
+        statuses: dict[str, int] = {}
+        for scan in tqdm(bag.radar_scans(args.topic, config.fields), total=total, unit="scan",
+                         desc="odometry", disable=args.quiet):
+            _, step = pipeline.process(scan)
+            statuses[step.status] = statuses.get(step.status, 0) + 1
+        gt = bag.odometry(args.gt_topic) if args.gt_topic else None
+    paths = pipeline.save(out)
+    dump_yaml(config, out / "config.yaml")
+    summary = {"scans": len(pipeline.poses), "statuses": statuses, "files": paths}
+    if gt is not None:
+        metrics = evaluate_odometry(Trajectory(*gt), pipeline.trajectory())
+        (out / "metrics.json").write_text(json.dumps(metrics.as_dict(), indent=2))
+        summary["metrics"] = metrics.as_dict()
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from super4dr_core.eval.trajectory import evaluate_odometry
+    from super4dr_core.io.trajectory_files import read_trajectory
+
+    metrics = evaluate_odometry(read_trajectory(args.gt), read_trajectory(args.est), max_diff_s=args.max_diff)
+    print(json.dumps(metrics.as_dict(), indent=2))
+    if args.out:
+        Path(args.out).write_text(json.dumps(metrics.as_dict(), indent=2))
+    return 0
+
+
+def _cmd_topics(args: argparse.Namespace) -> int:
+    from super4dr_core.io.bags import BagReader
+
+    with BagReader(args.bag) as bag:
+        for t in bag.topics():
+            print(f"{t.name:40s} {t.msgtype:40s} {t.count}")
+    return 0
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    # The ROS shell lives in super4dr_ros; importing it here keeps the core free of rclpy at import time.
+    import rclpy
+
+    from super4dr_ros.replay import ReplayOptions, replay
+
+    options = ReplayOptions(rate=args.rate, topics=args.topics, start_s=args.start, duration_s=args.duration,
+                            loop=args.loop, wait_subscribers_s=args.wait)
+    rclpy.init()
+    try:
+        n = replay(args.bag, options, log=lambda m: print(m, file=sys.stderr))
+    except KeyboardInterrupt:
+        return 130
+    finally:
+        rclpy.try_shutdown()
+    print(f"replayed {n} messages from {args.bag}", file=sys.stderr)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="super4dr", description="Super4DR: 4D radar odometry and mapping tools.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    o = sub.add_parser("odometry", help="run the odometry over a recording and write trajectory, map, metrics")
+    o.add_argument("bag", help="rosbag2 directory, .mcap, .db3 or ROS 1 .bag")
+    o.add_argument("--topic", default="/radar/points", help="radar PointCloud2 (or ROS 1 PointCloud) topic")
+    o.add_argument("--gt-topic", default=None, help="nav_msgs/Odometry ground-truth topic for metrics.json")
+    o.add_argument("--out", required=True, type=Path, help="output folder")
+    o.add_argument("--config", default=None, help="YAML config (core keys, or a ROS params file of odom_node)")
+    o.add_argument("--quiet", action="store_true", help="no progress bar")
+    o.set_defaults(func=_cmd_odometry)
+
+    e = sub.add_parser("eval", help="t_rel, r_rel (KITTI segments 20..160 m) and ATE of two trajectory files")
+    e.add_argument("--gt", required=True, help="ground truth, TUM or KITTI")
+    e.add_argument("--est", required=True, help="estimate, TUM or KITTI")
+    e.add_argument("--max-diff", type=float, default=0.02, help="stamp association tolerance in s")
+    e.add_argument("--out", default=None, help="also write the metrics JSON here")
+    e.set_defaults(func=_cmd_eval)
+
+    r = sub.add_parser("replay", help="publish a recording on ROS 2 at recorded timing")
+    r.add_argument("bag", help="rosbag2 directory, .mcap, .db3 or ROS 1 .bag")
+    r.add_argument("--rate", type=float, default=1.0, help="playback rate factor")
+    r.add_argument("--topics", nargs="+", default=None, help="topics to publish (default: all)")
+    r.add_argument("--start", type=float, default=0.0, help="skip the first S seconds")
+    r.add_argument("--duration", type=float, default=None, help="play only D seconds")
+    r.add_argument("--loop", action="store_true", help="play again and again")
+    r.add_argument("--wait", type=float, default=10.0, help="seconds to wait for a subscriber before starting")
+    r.set_defaults(func=_cmd_replay)
+
+    t = sub.add_parser("topics", help="list the topics of a recording with types and counts")
+    t.add_argument("bag")
+    t.set_defaults(func=_cmd_topics)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except Super4DRError as err:
+        print(f"super4dr {args.command}: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,104 @@
+"""SE(3) helpers, quaternions (x, y, z, w order as in ROS) and the weighted Kabsch solver."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+
+def make_pose(R: np.ndarray | None = None, t: np.ndarray | None = None) -> np.ndarray:
+    """4x4 float64 pose from rotation (3, 3) and translation (3,)."""
+    T = np.eye(4)
+    if R is not None:
+        T[:3, :3] = R
+    if t is not None:
+        T[:3, 3] = np.asarray(t, dtype=np.float64).reshape(3)
+    return T
+
+
+def invert(T: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid transform (4, 4)."""
+    Ti = np.eye(4)
+    R = T[:3, :3]
+    Ti[:3, :3] = R.T
+    Ti[:3, 3] = -R.T @ T[:3, 3]
+    return Ti
+
+
+def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Apply T (4, 4) to points (N, 3); keeps the dtype of `points`."""
+    out = points @ T[:3, :3].T.astype(points.dtype) + T[:3, 3].astype(points.dtype)
+    return out
+
+
+def quat_to_matrix(q_xyzw: np.ndarray) -> np.ndarray:
+    """Rotation matrix from a quaternion (x, y, z, w); normalises it."""
+    return Rotation.from_quat(np.asarray(q_xyzw, dtype=np.float64)).as_matrix()
+
+
+def matrix_to_quat(R: np.ndarray) -> np.ndarray:
+    """Quaternion (x, y, z, w) with w >= 0 from a rotation matrix."""
+    q = Rotation.from_matrix(R).as_quat()
+    return q if q[3] >= 0 else -q
+
+
+def pose_from_xyz_quat(xyz: np.ndarray, q_xyzw: np.ndarray) -> np.ndarray:
+    return make_pose(quat_to_matrix(q_xyzw), xyz)
+
+
+def pose_to_xyz_quat(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return T[:3, 3].copy(), matrix_to_quat(T[:3, :3])
+
+
+def rotation_angle_rad(R: np.ndarray) -> float:
+    """Geodesic angle of a rotation matrix, robust near 0 and pi."""
+    cos = (np.trace(R) - 1.0) / 2.0
+    return float(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+def se3_exp(xi: np.ndarray) -> np.ndarray:
+    """Pose from a twist (6,) = (translation, rotation vector), first-order translation coupling."""
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(xi[3:]).as_matrix()
+    T[:3, 3] = xi[:3]
+    return T
+
+
+def se3_log(T: np.ndarray) -> np.ndarray:
+    """Inverse of `se3_exp`: (translation, rotation vector)."""
+    return np.concatenate([T[:3, 3], Rotation.from_matrix(T[:3, :3]).as_rotvec()])
+
+
+def weighted_kabsch(src: np.ndarray, dst: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """Rigid T (4, 4) minimising sum_i w_i ||R src_i + t - dst_i||^2 (Umeyama without scale).
+
+    src, dst: (N, 3); weights: (N,) non-negative. Raises ValueError for fewer than 3 weighted points.
+    """
+    src = np.asarray(src, dtype=np.float64)
+    dst = np.asarray(dst, dtype=np.float64)
+    w = np.ones(len(src)) if weights is None else np.asarray(weights, dtype=np.float64)
+    if src.shape != dst.shape or src.ndim != 2 or src.shape[1] != 3 or w.shape != (len(src),):
+        raise ValueError(f"weighted_kabsch needs (N,3), (N,3), (N,); got {src.shape}, {dst.shape}, {w.shape}")
+    wsum = w.sum()
+    if np.count_nonzero(w > 0) < 3 or wsum <= 0:
+        raise ValueError("weighted_kabsch needs at least 3 points with positive weight")
+    mu_s = (w[:, None] * src).sum(0) / wsum
+    mu_d = (w[:, None] * dst).sum(0) / wsum
+    H = ((src - mu_s) * w[:, None]).T @ (dst - mu_d)
+    U, _, Vt = np.linalg.svd(H)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0])
+    R = Vt.T @ D @ U.T
+    return make_pose(R, mu_d - R @ mu_s)
+
+
+def interpolate_pose(T0: np.ndarray, T1: np.ndarray, alpha: float) -> np.ndarray:
+    """Pose between T0 (alpha=0) and T1 (alpha=1): linear translation, slerp rotation."""
+    from scipy.spatial.transform import Slerp
+
+    rots = Rotation.from_matrix(np.stack([T0[:3, :3], T1[:3, :3]]))
+    R = Slerp([0.0, 1.0], rots)([alpha]).as_matrix()[0]
+    return make_pose(R, (1 - alpha) * T0[:3, 3] + alpha * T1[:3, 3])

@@ -1,0 +1,77 @@
+"""Configuration of the odometry (one model; the node's parameters use the same dotted names)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from super4dr_core.errors import ConfigError
+
+
+@dataclass
+class PreprocessConfig:
+    """Point filters applied before registration (paper Sec. V: height filter [-3, 3] m)."""
+
+    min_range_m: float = 1.0
+    max_range_m: float = 100.0
+    min_height_m: float = -3.0
+    max_height_m: float = 3.0
+    min_points: int = 10
+
+    def validate(self) -> None:
+        if not 0 <= self.min_range_m < self.max_range_m:
+            raise ConfigError(f"preprocess: need 0 <= min_range_m < max_range_m, got {self.min_range_m}, "
+                              f"{self.max_range_m}")
+        if self.min_height_m >= self.max_height_m:
+            raise ConfigError("preprocess: min_height_m must be below max_height_m")
+        if self.min_points < 3:
+            raise ConfigError("preprocess: min_points must be >= 3")
+
+
+@dataclass
+class RegistrationConfig:
+    """Scan-to-local-map registration by distance-weighted Kabsch iterations (the paper's teacher, Eq. 12-13)."""
+
+    max_iterations: int = 40
+    convergence_m: float = 1e-3
+    initial_threshold_m: float = 2.0
+    min_threshold_m: float = 0.3
+    max_threshold_m: float = 3.0
+    min_motion_m: float = 0.1
+    local_map_scans: int = 60
+    min_correspondences: int = 8
+
+    def validate(self) -> None:
+        if self.max_iterations < 1 or self.local_map_scans < 1:
+            raise ConfigError("registration: max_iterations and local_map_scans must be >= 1")
+        if not 0 < self.min_threshold_m <= self.initial_threshold_m <= self.max_threshold_m:
+            raise ConfigError("registration: need 0 < min_threshold_m <= initial_threshold_m <= max_threshold_m")
+
+
+@dataclass
+class DopplerConfig:
+    """Ego-velocity from radial velocities (robust least squares), used as motion prior and to drop movers."""
+
+    enabled: bool = True
+    inlier_threshold_mps: float = 0.25
+    ransac_iterations: int = 60
+    min_inliers: int = 8
+    min_inlier_ratio: float = 0.3
+    max_residual_rms_mps: float = 0.2
+    dynamic_threshold_mps: float = 0.5
+    max_prior_deviation_m: float = 0.5
+    seed: int = 0
+
+
+@dataclass
+class OdometryConfig:
+    """Everything `RadarOdometry` needs; `estimator` picks the method."""
+
+    estimator: Literal["geometric", "learned"] = "geometric"
+    preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
+    registration: RegistrationConfig = field(default_factory=RegistrationConfig)
+    doppler: DopplerConfig = field(default_factory=DopplerConfig)
+
+    def validate(self) -> None:
+        if self.estimator == "learned":
+            raise ConfigError("estimator 'learned' needs a trained model; it is not available in this version")

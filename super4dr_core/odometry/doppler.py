@@ -1,0 +1,90 @@
+"""Doppler ego-velocity: robust least squares on radial velocities of static points.
+
+For a static point in direction u (unit, sensor frame) seen from a sensor moving with velocity v, the radial
+velocity (positive = moving away) is rrv = -u . v. Movers violate this and are rejected by RANSAC.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from super4dr_core.odometry.config import DopplerConfig
+
+
+@dataclass
+class EgoVelocity:
+    """Sensor velocity (3,) in m/s in the sensor frame, static-point mask and whether it passed the checks."""
+
+    velocity_mps: np.ndarray
+    inliers: np.ndarray
+    residual_rms_mps: float
+    valid: bool
+    reason: str = ""
+
+
+def estimate_ego_velocity(xyz: np.ndarray, rrv: np.ndarray, config: DopplerConfig | None = None) -> EgoVelocity:
+    """RANSAC (3-point minimal sets) + iteratively reweighted (Huber) least squares on the inliers.
+
+    xyz: (N, 3) points in the sensor frame; rrv: (N,) radial velocities. Deterministic for a given config.seed.
+    """
+    cfg = config or DopplerConfig()
+    xyz = np.asarray(xyz, dtype=np.float64)
+    rrv = np.asarray(rrv, dtype=np.float64)
+    n = xyz.shape[0]
+    rng_m = np.linalg.norm(xyz, axis=1)
+    ok = rng_m > 1e-3
+    U = np.zeros_like(xyz)
+    U[ok] = xyz[ok] / rng_m[ok, None]
+    A, b = -U, rrv
+    if np.count_nonzero(ok) < max(cfg.min_inliers, 3):
+        return EgoVelocity(np.zeros(3), np.zeros(n, bool), np.inf, False, f"only {np.count_nonzero(ok)} points")
+    rng = np.random.default_rng(cfg.seed)
+    idx_ok = np.flatnonzero(ok)
+    best, best_count = None, -1
+    for _ in range(cfg.ransac_iterations):
+        sample = rng.choice(idx_ok, size=3, replace=False)
+        As = A[sample]
+        if abs(np.linalg.det(As)) < 1e-6:
+            continue
+        v = np.linalg.solve(As, b[sample])
+        count = np.count_nonzero(np.abs(A @ v - b) < cfg.inlier_threshold_mps)
+        if count > best_count:
+            best, best_count = v, count
+    if best is None:
+        v, *_ = np.linalg.lstsq(A[ok], b[ok], rcond=None)
+        best = v
+    inliers = ok & (np.abs(A @ best - b) < cfg.inlier_threshold_mps)
+    v = best
+    for _ in range(5):
+        if np.count_nonzero(inliers) < 3:
+            break
+        r = A[inliers] @ v - b[inliers]
+        scale = cfg.inlier_threshold_mps / 2
+        w = np.where(np.abs(r) <= scale, 1.0, scale / np.maximum(np.abs(r), 1e-12))
+        sw = np.sqrt(w)
+        v, *_ = np.linalg.lstsq(A[inliers] * sw[:, None], b[inliers] * sw, rcond=None)
+        inliers = ok & (np.abs(A @ v - b) < cfg.inlier_threshold_mps)
+    n_in = int(np.count_nonzero(inliers))
+    rms = float(np.sqrt(np.mean((A[inliers] @ v - b[inliers]) ** 2))) if n_in else np.inf
+    reason = ""
+    if n_in < cfg.min_inliers:
+        reason = f"{n_in} inliers < {cfg.min_inliers}"
+    elif n_in < cfg.min_inlier_ratio * np.count_nonzero(ok):
+        reason = f"inlier ratio {n_in / np.count_nonzero(ok):.2f} < {cfg.min_inlier_ratio}"
+    elif rms > cfg.max_residual_rms_mps:
+        reason = f"residual {rms:.3f} m/s > {cfg.max_residual_rms_mps}"
+    else:
+        # Directions must span the horizontal plane; the narrow elevation of radars leaves v_z weak but usable.
+        sv = np.linalg.svd(A[inliers][:, :2], compute_uv=False)
+        if sv[-1] < 1e-3 * max(sv[0], 1e-12) or sv[-1] ** 2 < 1e-3 * n_in:
+            reason = "point directions do not constrain the horizontal velocity"
+    return EgoVelocity(v, inliers, rms, reason == "", reason)
+
+
+def dynamic_mask(xyz: np.ndarray, rrv: np.ndarray, velocity_mps: np.ndarray, threshold_mps: float) -> np.ndarray:
+    """True for points whose radial velocity disagrees with a static world under `velocity_mps` (movers)."""
+    rng_m = np.linalg.norm(xyz, axis=1)
+    u = xyz / np.maximum(rng_m, 1e-6)[:, None]
+    return np.abs(rrv + u @ velocity_mps) > threshold_mps

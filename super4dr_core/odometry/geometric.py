@@ -1,0 +1,157 @@
+"""Geometric radar odometry: scan-to-local-map registration by distance-weighted Kabsch iterations.
+
+The paper's teacher (Eq. 12-13): nearest neighbours, weights w_i = (d_max - d_i) / d_max, weighted Kabsch, from a
+motion-model guess. Here d_max is an adaptive correspondence threshold (as in KISS-ICP), which turns the weight into
+a robust triangular kernel for the outliers of sparse radar.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from super4dr_core.geometry import invert, rotation_angle_rad, skew, transform_points, weighted_kabsch
+from super4dr_core.odometry.config import PreprocessConfig, RegistrationConfig
+
+
+def preprocess_mask(xyz: np.ndarray, config: PreprocessConfig) -> np.ndarray:
+    """Range and height filters; True for kept points."""
+    rng = np.linalg.norm(xyz, axis=1)
+    return (
+        (rng >= config.min_range_m)
+        & (rng <= config.max_range_m)
+        & (xyz[:, 2] >= config.min_height_m)
+        & (xyz[:, 2] <= config.max_height_m)
+    )
+
+
+@dataclass
+class RegistrationResult:
+    """T_map_scan after registration, with the correspondence statistics and a 6x6 covariance (x y z rx ry rz)."""
+
+    T: np.ndarray
+    correspondences: int
+    iterations: int
+    rmse_m: float
+    covariance: np.ndarray
+    ok: bool
+
+
+def register_points(
+    source: np.ndarray,
+    target: np.ndarray,
+    tree: cKDTree,
+    T_init: np.ndarray,
+    threshold_m: float,
+    *,
+    max_iterations: int = 40,
+    convergence_m: float = 1e-4,
+    min_correspondences: int = 8,
+) -> RegistrationResult:
+    """Align source (N, 3) to target (M, 3) (whose KD-tree is `tree`) starting at T_init (4, 4)."""
+    T = T_init.copy()
+    it, n_corr, rmse = 0, 0, np.inf
+    for it in range(1, max_iterations + 1):
+        moved = transform_points(T, source)
+        d, idx = tree.query(moved, k=1, distance_upper_bound=threshold_m)
+        valid = np.isfinite(d)
+        n_corr = int(np.count_nonzero(valid))
+        if n_corr < min_correspondences:
+            return RegistrationResult(T, n_corr, it, np.inf, np.eye(6), False)
+        w = (threshold_m - d[valid]) / threshold_m  # Eq. 12 with d_max = threshold
+        try:
+            dT = weighted_kabsch(moved[valid], target[idx[valid]], w)
+        except ValueError:
+            return RegistrationResult(T, n_corr, it, np.inf, np.eye(6), False)
+        T = dT @ T
+        rmse = float(np.sqrt(np.average(d[valid] ** 2, weights=w + 1e-12)))
+        step = np.linalg.norm(dT[:3, 3]) + rotation_angle_rad(dT[:3, :3]) * threshold_m
+        if step < convergence_m:
+            break
+    moved = transform_points(T, source)
+    d, idx = tree.query(moved, k=1, distance_upper_bound=threshold_m)
+    valid = np.isfinite(d)
+    cov = _covariance(moved[valid], target[idx[valid]] if n_corr else moved[valid],
+                      (threshold_m - d[valid]) / threshold_m)
+    return RegistrationResult(T, int(np.count_nonzero(valid)), it, rmse, cov, bool(np.count_nonzero(valid)
+                                                                                 >= min_correspondences))
+
+
+def _covariance(moved: np.ndarray, target: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Gauss-Newton covariance sigma^2 (J^T W J)^-1 of a left perturbation (t, rotation vector)."""
+    if len(moved) < 6:
+        return np.eye(6)
+    r = moved - target
+    J = np.zeros((len(moved), 3, 6))
+    J[:, :, :3] = np.eye(3)
+    J[:, 0, 4], J[:, 0, 5] = moved[:, 2], -moved[:, 1]  # -skew(p)
+    J[:, 1, 3], J[:, 1, 5] = -moved[:, 2], moved[:, 0]
+    J[:, 2, 3], J[:, 2, 4] = moved[:, 1], -moved[:, 0]
+    H = np.einsum("n,nki,nkj->ij", w, J, J)
+    dof = max(w.sum() - 6.0, 1.0)
+    sigma2 = float((w * (r**2).sum(1)).sum() / dof)
+    try:
+        return max(sigma2, 1e-6) * np.linalg.inv(H + 1e-9 * np.eye(6))
+    except np.linalg.LinAlgError:
+        return np.eye(6)
+
+
+class AdaptiveThreshold:
+    """Correspondence threshold from the observed deviation of the motion model (KISS-ICP's idea)."""
+
+    def __init__(self, config: RegistrationConfig) -> None:
+        self.cfg = config
+        self.sse = 0.0
+        self.samples = 0
+
+    def value(self) -> float:
+        if self.samples == 0:
+            return self.cfg.initial_threshold_m
+        sigma = np.sqrt(self.sse / self.samples)
+        return float(np.clip(3.0 * sigma, self.cfg.min_threshold_m, self.cfg.max_threshold_m))
+
+    def update(self, T_deviation: np.ndarray, max_range_m: float) -> None:
+        theta = rotation_angle_rad(T_deviation[:3, :3])
+        dev = 2.0 * max_range_m * np.sin(theta / 2.0) + np.linalg.norm(T_deviation[:3, 3])
+        if dev > self.cfg.min_motion_m or self.samples == 0:
+            self.sse += dev * dev
+            self.samples += 1
+
+
+class LocalMap:
+    """The last K registered scans in the odom frame, with a KD-tree rebuilt on change."""
+
+    def __init__(self, max_scans: int) -> None:
+        self.scans: deque[np.ndarray] = deque(maxlen=max_scans)
+        self._points: np.ndarray | None = None
+        self._tree: cKDTree | None = None
+
+    def __len__(self) -> int:
+        return len(self.scans)
+
+    def clear(self) -> None:
+        self.scans.clear()
+        self._points, self._tree = None, None
+
+    def add(self, points_odom: np.ndarray) -> None:
+        self.scans.append(np.asarray(points_odom, dtype=np.float64))
+        self._points, self._tree = None, None
+
+    @property
+    def points(self) -> np.ndarray:
+        if self._points is None:
+            self._points = np.concatenate(list(self.scans)) if self.scans else np.zeros((0, 3))
+        return self._points
+
+    @property
+    def tree(self) -> cKDTree:
+        if self._tree is None:
+            self._tree = cKDTree(self.points, balanced_tree=False, compact_nodes=False)
+        return self._tree
+
+
+def deviation(T_pred: np.ndarray, T_est: np.ndarray) -> np.ndarray:
+    return invert(T_pred) @ T_est

@@ -1,0 +1,122 @@
+"""The odometry pipeline shared by `odom_node` and `super4dr odometry`: odometry + extrinsic + voxel map."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from msg_adapters.fields import FieldConfig
+from super4dr_core.errors import ConfigError
+from super4dr_core.geometry import invert, pose_from_xyz_quat, transform_points
+from super4dr_core.mapping.radar_map import VoxelMap
+from super4dr_core.odometry.config import OdometryConfig
+from super4dr_core.odometry.estimator import OdometryStep, RadarOdometry
+from super4dr_core.types import RadarScan, Trajectory
+
+
+@dataclass
+class FramesConfig:
+    odom: str = "odom"
+    base: str = "base_link"
+
+
+@dataclass
+class ExtrinsicsConfig:
+    # T_base_radar as x, y, z, qx, qy, qz, qw
+    base_radar: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+
+    def validate(self) -> None:
+        if len(self.base_radar) != 7:
+            raise ConfigError(f"extrinsics.base_radar needs 7 values (x y z qx qy qz qw), got {self.base_radar}")
+        if np.linalg.norm(self.base_radar[3:]) < 1e-9:
+            raise ConfigError("extrinsics.base_radar has a zero quaternion")
+
+    def T_base_radar(self) -> np.ndarray:
+        v = np.asarray(self.base_radar, dtype=np.float64)
+        return pose_from_xyz_quat(v[:3], v[3:])
+
+
+@dataclass
+class MapConfig:
+    voxel_size_m: float = 0.3
+    max_voxels: int = 200_000
+    publish_period_s: float = 1.0
+
+
+@dataclass
+class OutputConfig:
+    dir: str = "out/odometry"
+
+
+@dataclass
+class PipelineConfig(OdometryConfig):
+    """OdometryConfig plus what a running odometry needs around it; dotted names = ROS parameter names."""
+
+    fields: FieldConfig = field(default_factory=FieldConfig)
+    frames: FramesConfig = field(default_factory=FramesConfig)
+    extrinsics: ExtrinsicsConfig = field(default_factory=ExtrinsicsConfig)
+    map: MapConfig = field(default_factory=MapConfig)
+    output: OutputConfig = field(default_factory=OutputConfig)
+
+    def odometry_config(self) -> OdometryConfig:
+        return OdometryConfig(estimator=self.estimator, preprocess=self.preprocess,
+                              registration=self.registration, doppler=self.doppler)
+
+
+class OdometryPipeline:
+    """Scans in, T_odom_base out; keeps the trajectory and the accumulated voxel map (in the odom frame)."""
+
+    def __init__(self, config: PipelineConfig | None = None) -> None:
+        self.config = config or PipelineConfig()
+        self.T_base_radar = self.config.extrinsics.T_base_radar()
+        self.T_radar_base = invert(self.T_base_radar)
+        self.odometry = RadarOdometry(self.config.odometry_config())
+        self.map = VoxelMap(self.config.map.voxel_size_m, self.config.map.max_voxels)
+        self.stamps_ns: list[int] = []
+        self.poses: list[np.ndarray] = []
+
+    def reset(self) -> None:
+        self.odometry.reset()
+        self.map.clear()
+        self.stamps_ns.clear()
+        self.poses.clear()
+
+    def process(self, scan: RadarScan) -> tuple[np.ndarray, OdometryStep]:
+        """Register one scan: (T_odom_base (4, 4), the odometry's step report)."""
+        T_odom_radar = self.odometry.register_scan(scan)
+        step = self.odometry.last_step
+        assert step is not None
+        if step.time_reset:
+            self.map.clear()
+            self.stamps_ns.clear()
+            self.poses.clear()
+        # odom is the base frame at the first scan: T_odom_base = T_base_radar T_radar0_radar T_radar_base
+        T_odom_base = self.T_base_radar @ T_odom_radar @ self.T_radar_base
+        if len(step.points_radar):
+            T_odom_radar_in_odom = self.T_base_radar @ T_odom_radar
+            self.map.add(transform_points(T_odom_radar_in_odom, step.points_radar), T_odom_base[:3, 3])
+        self.stamps_ns.append(step.stamp_ns)
+        self.poses.append(T_odom_base)
+        return T_odom_base, step
+
+    def trajectory(self) -> Trajectory:
+        return Trajectory(np.asarray(self.stamps_ns, dtype=np.int64),
+                          np.asarray(self.poses).reshape(-1, 4, 4),
+                          frame_id=self.config.frames.odom, child_frame_id=self.config.frames.base)
+
+    def save(self, out_dir) -> dict[str, str]:
+        """Write trajectory.tum, trajectory_kitti.txt and map.ply into out_dir; returns the paths."""
+        from pathlib import Path
+
+        from super4dr_core.io.trajectory_files import write_kitti, write_tum
+        from super4dr_core.mapping.export import write_points_ply
+
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        traj = self.trajectory()
+        paths = {"tum": out / "trajectory.tum", "kitti": out / "trajectory_kitti.txt", "map": out / "map.ply"}
+        write_tum(traj, paths["tum"])
+        write_kitti(traj, paths["kitti"])
+        write_points_ply(paths["map"], self.map.points())
+        return {k: str(v) for k, v in paths.items()}

@@ -1,0 +1,160 @@
+"""odom_node (node `super4dr_odometry`): radar PointCloud2 in; Odometry, path, map and TF out."""
+
+from __future__ import annotations
+
+from pathlib import Path as FsPath
+
+import numpy as np
+import rclpy
+from nav_msgs.msg import Odometry, Path
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import PointCloud2
+from std_srvs.srv import Trigger
+
+from msg_adapters import build_odometry, build_path, pointcloud2_to_scan, xyz_to_pointcloud2
+from super4dr_core.config import dump_yaml
+from super4dr_core.errors import Super4DRError
+from super4dr_core.geometry import invert
+from super4dr_core.pipeline import OdometryPipeline
+from super4dr_ros.config import OdomNodeConfig
+from super4dr_ros.params import declare_config
+
+
+def _rotate_covariance(cov: np.ndarray, R: np.ndarray) -> np.ndarray:
+    A = np.zeros((6, 6))
+    A[:3, :3] = R
+    A[3:, 3:] = R
+    return A @ cov @ A.T
+
+
+class OdomNode(Node):
+    """Thin shell: decode the cloud, call OdometryPipeline.process, publish."""
+
+    def __init__(self) -> None:
+        super().__init__("super4dr_odometry")
+        self.config: OdomNodeConfig = declare_config(self, OdomNodeConfig)
+        self.pipeline = OdometryPipeline(self.config)
+        self._warned_xyz_only = False
+        self._last_pose: tuple[int, np.ndarray] | None = None
+        frames = self.config.frames
+
+        if self.config.input.qos == "reliable":
+            in_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+        else:
+            in_qos = qos_profile_sensor_data
+        self.create_subscription(PointCloud2, "radar/points", self.on_cloud, in_qos)
+        self.odom_pub = self.create_publisher(Odometry, "odom", 50)
+        self.path_pub = self.create_publisher(Path, "path", 5)
+        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                             reliability=ReliabilityPolicy.RELIABLE)
+        self.map_pub = self.create_publisher(PointCloud2, "map", latched)
+        self.create_service(Trigger, "~/reset", self.on_reset)
+        self.create_service(Trigger, "~/save_map", self.on_save_map)
+        if self.config.map.publish_period_s > 0:
+            self.create_timer(self.config.map.publish_period_s, self.publish_map_and_path)
+        self.tf_broadcaster = None
+        try:
+            from tf2_ros import TransformBroadcaster
+
+            self.tf_broadcaster = TransformBroadcaster(self)
+        except ImportError:
+            self.get_logger().info("tf2_ros is not installed: the odom->base_link transform is not broadcast")
+        self.get_logger().info(
+            f"super4dr odometry ({self.config.estimator}) on '{self.resolve_topic_name('radar/points')}', "
+            f"frames {frames.odom} -> {frames.base}"
+        )
+
+    def on_cloud(self, msg: PointCloud2) -> None:
+        try:
+            scan = pointcloud2_to_scan(msg, self.config.fields)
+        except Super4DRError as err:
+            self.get_logger().error(f"dropping a radar cloud: {err}")
+            return
+        if scan.rrv is None and not self._warned_xyz_only:
+            self._warned_xyz_only = True
+            self.get_logger().warning("radar clouds have no radial-velocity field: Doppler prior and moving-point "
+                                      "rejection are off (xyz-only odometry)")
+        T_odom_base, step = self.pipeline.process(scan)
+        if step.time_reset:
+            self._last_pose = None
+            self.get_logger().warning("time went backwards (looped bag?): odometry reset")
+        if step.status in ("skipped", "motion_model"):
+            self.get_logger().warning(f"scan at {scan.stamp_ns * 1e-9:.3f} s: {step.message}")
+        self.publish_odometry(step.stamp_ns, T_odom_base, step.covariance)
+
+    def publish_odometry(self, stamp_ns: int, T_odom_base: np.ndarray, cov_radar: np.ndarray) -> None:
+        frames = self.config.frames
+        cov = _rotate_covariance(cov_radar, self.pipeline.T_base_radar[:3, :3])
+        lin = ang = None
+        if self._last_pose is not None and stamp_ns > self._last_pose[0]:
+            dt = (stamp_ns - self._last_pose[0]) * 1e-9
+            delta = invert(self._last_pose[1]) @ T_odom_base
+            from scipy.spatial.transform import Rotation
+
+            lin = delta[:3, 3] / dt
+            ang = Rotation.from_matrix(delta[:3, :3]).as_rotvec() / dt
+        self._last_pose = (stamp_ns, T_odom_base)
+        msg = build_odometry(T_odom_base, stamp_ns, frames.odom, frames.base, pose_covariance=cov,
+                             linear_velocity=lin, angular_velocity=ang)
+        self.odom_pub.publish(msg)
+        if self.tf_broadcaster is not None:
+            from geometry_msgs.msg import TransformStamped
+
+            tf = TransformStamped()
+            tf.header = msg.header
+            tf.child_frame_id = frames.base
+            p, q = msg.pose.pose.position, msg.pose.pose.orientation
+            tf.transform.translation.x, tf.transform.translation.y, tf.transform.translation.z = p.x, p.y, p.z
+            tf.transform.rotation = q
+            self.tf_broadcaster.sendTransform(tf)
+
+    def publish_map_and_path(self) -> None:
+        stamps = self.pipeline.stamps_ns
+        if not stamps:
+            return
+        frame = self.config.frames.odom
+        self.map_pub.publish(xyz_to_pointcloud2(self.pipeline.map.points(), stamps[-1], frame))
+        self.path_pub.publish(build_path(self.pipeline.poses, stamps, frame))
+
+    def on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self.pipeline.reset()
+        self._last_pose = None
+        response.success, response.message = True, "odometry and map reset"
+        self.get_logger().info("reset by service call")
+        return response
+
+    def on_save_map(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        try:
+            paths = self.pipeline.save(self.config.output.dir)
+            dump_yaml(self.config, FsPath(self.config.output.dir) / "config.yaml")
+        except (OSError, Super4DRError) as err:
+            response.success, response.message = False, f"could not save: {err}"
+            return response
+        response.success = True
+        response.message = f"saved {len(self.pipeline.map)} map points and {len(self.pipeline.poses)} poses: " \
+                           f"{paths['map']}, {paths['tum']}"
+        return response
+
+
+def main(args: list[str] | None = None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = OdomNode()
+        rclpy.spin(node)
+    except Super4DRError as err:
+        # configuration errors: one clear line, no traceback
+        rclpy.logging.get_logger("super4dr_odometry").fatal(str(err))
+        raise SystemExit(2) from None
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

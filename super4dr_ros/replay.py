@@ -1,0 +1,96 @@
+"""Bag replay: publish recorded messages at recorded timing (lossless at 1x: reliable KEEP_ALL, waits for
+subscribers before the first message and for acknowledgements before exiting)."""
+
+from __future__ import annotations
+
+import importlib
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+from super4dr_core.errors import BagError
+from super4dr_core.io.bags import BagReader
+
+
+@dataclass
+class ReplayOptions:
+    rate: float = 1.0
+    topics: list[str] | None = None
+    start_s: float = 0.0
+    duration_s: float | None = None
+    loop: bool = False
+    wait_subscribers_s: float = 10.0
+    min_subscribers: int = 1
+
+
+def _msg_class(msgtype: str) -> type:
+    pkg, kind, name = msgtype.split("/")
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+
+
+def replay(bag_path: str | Path, options: ReplayOptions, *, log: Callable[[str], None] = print) -> int:
+    """Publish the bag; returns the number of messages published. Needs rclpy initialised by the caller."""
+    import rclpy
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    if options.rate <= 0:
+        raise BagError(f"--rate must be positive, got {options.rate}")
+    node = rclpy.create_node("super4dr_replay")
+    published = 0
+    try:
+        with BagReader(bag_path) as bag:
+            topics = options.topics or [t.name for t in bag.topics()]
+            types = {t: bag.topic_type(t) for t in topics}
+            qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
+            pubs = {}
+            for topic, msgtype in types.items():
+                try:
+                    pubs[topic] = node.create_publisher(_msg_class(msgtype), topic, qos)
+                except (ImportError, AttributeError) as err:
+                    log(f"replay: skipping {topic}: message type {msgtype} is not installed ({err})")
+            if not pubs:
+                raise BagError("replay: nothing to publish")
+            _wait_for_subscribers(pubs, options, log)
+            ros1 = bag.is_ros1
+            typestore = bag.reader.typestore
+            while True:
+                published += _play_once(bag, list(pubs), pubs, options, ros1, typestore)
+                if not options.loop:
+                    break
+        for pub in pubs.values():
+            pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10.0))
+    finally:
+        node.destroy_node()
+    return published
+
+
+def _wait_for_subscribers(pubs: dict[str, Any], options: ReplayOptions, log: Callable[[str], None]) -> None:
+    if options.min_subscribers <= 0:
+        return
+    deadline = time.monotonic() + options.wait_subscribers_s
+    while time.monotonic() < deadline:
+        if any(p.get_subscription_count() >= options.min_subscribers for p in pubs.values()):
+            return
+        time.sleep(0.02)
+    log(f"replay: no subscriber after {options.wait_subscribers_s:.1f} s; publishing anyway")
+
+
+def _play_once(bag: BagReader, topics: list[str], pubs: dict[str, Any], options: ReplayOptions, ros1: bool,
+               typestore: Any) -> int:
+    start_ns = bag.reader.start_time + int(options.start_s * 1e9)
+    stop_ns = None
+    if options.duration_s is not None:
+        stop_ns = start_ns + int(options.duration_s * 1e9)
+    t0_wall = time.monotonic()
+    count = 0
+    conns = [c for c in bag.reader.connections if c.topic in topics]
+    for conn, t_ns, raw in bag.reader.messages(connections=conns, start=start_ns, stop=stop_ns):
+        target = t0_wall + (t_ns - start_ns) * 1e-9 / options.rate
+        delay = target - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        data = typestore.ros1_to_cdr(raw, conn.msgtype) if ros1 else raw
+        pubs[conn.topic].publish(bytes(data))  # serialized CDR: no decode/encode round trip
+        count += 1
+    return count
