@@ -50,6 +50,14 @@ def pose_to_xyz_quat(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return T[:3, 3].copy(), matrix_to_quat(T[:3, :3])
 
 
+def orthonormalized(T: np.ndarray) -> np.ndarray:
+    """T with its rotation block projected onto SO(3) (removes accumulated rounding)."""
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    out = T.copy()
+    out[:3, :3] = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+    return out
+
+
 def rotation_angle_rad(R: np.ndarray) -> float:
     """Geodesic angle of a rotation matrix, robust near 0 and pi."""
     cos = (np.trace(R) - 1.0) / 2.0

@@ -6,7 +6,7 @@ velocity (positive = moving away) is rrv = -u . v. Movers violate this and are r
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -15,13 +15,15 @@ from super4dr_core.odometry.config import DopplerConfig
 
 @dataclass
 class EgoVelocity:
-    """Sensor velocity (3,) in m/s in the sensor frame, static-point mask and whether it passed the checks."""
+    """Sensor velocity (3,) in m/s in the sensor frame with its covariance (3, 3), static-point mask and
+    whether it passed the checks (`reason` says why not)."""
 
     velocity_mps: np.ndarray
     inliers: np.ndarray
     residual_rms_mps: float
     valid: bool
     reason: str = ""
+    covariance: np.ndarray = field(default_factory=lambda: np.eye(3) * 1e6)
 
 
 def estimate_ego_velocity(xyz: np.ndarray, rrv: np.ndarray, config: DopplerConfig | None = None) -> EgoVelocity:
@@ -80,7 +82,15 @@ def estimate_ego_velocity(xyz: np.ndarray, rrv: np.ndarray, config: DopplerConfi
         sv = np.linalg.svd(A[inliers][:, :2], compute_uv=False)
         if sv[-1] < 1e-3 * max(sv[0], 1e-12) or sv[-1] ** 2 < 1e-3 * n_in:
             reason = "point directions do not constrain the horizontal velocity"
-    return EgoVelocity(v, inliers, rms, reason == "", reason)
+    cov = np.eye(3) * 1e6
+    if n_in > 3:
+        Ai = A[inliers]
+        sigma2 = max(rms**2, (cfg.inlier_threshold_mps / 4) ** 2)
+        try:
+            cov = sigma2 * np.linalg.inv(Ai.T @ Ai)
+        except np.linalg.LinAlgError:
+            reason = reason or "singular direction matrix"
+    return EgoVelocity(v, inliers, rms, reason == "", reason, cov)
 
 
 def dynamic_mask(xyz: np.ndarray, rrv: np.ndarray, velocity_mps: np.ndarray, threshold_mps: float) -> np.ndarray:

@@ -7,7 +7,7 @@ from typing import Literal
 
 import numpy as np
 
-from super4dr_core.geometry import invert, se3_exp, se3_log, transform_points
+from super4dr_core.geometry import invert, orthonormalized, se3_exp, se3_log, transform_points
 from super4dr_core.odometry.config import OdometryConfig
 from super4dr_core.odometry.doppler import EgoVelocity, dynamic_mask, estimate_ego_velocity
 from super4dr_core.odometry.geometric import AdaptiveThreshold, LocalMap, deviation, preprocess_mask, register_points
@@ -60,12 +60,33 @@ class RadarOdometry:
         return se3_exp(self._velocity_twist * dt), dt
 
     def _commit(self, step: OdometryStep, dt: float) -> np.ndarray:
+        step.T_odom_radar = orthonormalized(step.T_odom_radar)
         if self.poses and dt > 0:
             self._velocity_twist = se3_log(invert(self.poses[-1]) @ step.T_odom_radar) / dt
         self.poses.append(step.T_odom_radar)
         self.stamps_ns.append(step.stamp_ns)
         self.last_step = step
         return step.T_odom_radar
+
+    def _fuse_doppler(self, T: np.ndarray, cov_reg_odom: np.ndarray, ego: EgoVelocity, dt: float
+                      ) -> tuple[np.ndarray, str]:
+        """Fuse the registered translation with the Doppler one (v dt), each weighted by its covariance.
+
+        A registration that disagrees beyond `max_prior_deviation_m` is taken as failed: Doppler alone then.
+        """
+        last = self.last_pose
+        R_prev = last[:3, :3]
+        t_reg = R_prev.T @ (T[:3, 3] - last[:3, 3])  # translation of the step, previous radar frame
+        t_dop = ego.velocity_mps * dt
+        out = T.copy()
+        if np.linalg.norm(t_reg[:2] - t_dop[:2]) > self.config.doppler.max_prior_deviation_m:
+            out[:3, 3] = last[:3, 3] + R_prev @ t_dop
+            return out, "registration disagreed with the Doppler velocity: translation from Doppler"
+        info_reg = np.linalg.inv(R_prev.T @ cov_reg_odom @ R_prev + 1e-9 * np.eye(3))
+        info_dop = np.linalg.inv(ego.covariance * dt * dt + 1e-9 * np.eye(3))
+        t = np.linalg.solve(info_reg + info_dop, info_reg @ t_reg + info_dop @ t_dop)
+        out[:3, 3] = last[:3, 3] + R_prev @ t
+        return out, ""
 
     def register_scan(self, scan: RadarScan) -> np.ndarray:
         """Estimate T_odom_radar (4, 4) at `scan.stamp_ns`."""
@@ -109,12 +130,8 @@ class RadarOdometry:
                                              covariance=self.covariance.copy(), **base), dt)
         T = result.T
         message = ""
-        if ego is not None and ego.valid:
-            delta = invert(self.last_pose) @ T
-            if np.linalg.norm(delta[:3, 3] - delta_pred[:3, 3]) > cfg.doppler.max_prior_deviation_m:
-                delta[:3, 3] = delta_pred[:3, 3]
-                T = self.last_pose @ delta
-                message = "registration disagreed with the Doppler velocity: translation from Doppler"
+        if ego is not None and ego.valid and dt > 0:
+            T, message = self._fuse_doppler(T, result.covariance[:3, :3], ego, dt)
         self.threshold.update(deviation(T_pred, T), cfg.preprocess.max_range_m)
         self.local_map.add(transform_points(T, xyz))
         self.covariance = self.covariance + result.covariance

@@ -1,0 +1,40 @@
+"""Test setup: loopback-only DDS for every ROS process, paths to ../shared/data, small helpers."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from super4dr_ros.loopback import apply_loopback_env  # noqa: E402
+
+TEST_DOMAIN_ID = 77
+apply_loopback_env(TEST_DOMAIN_ID)  # before anything imports rclpy
+os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+
+SHARED_DATA = ROOT.parent / "shared" / "data"
+VOD_BAGS = SHARED_DATA / "vod_radar_xyz"
+VOD_EXAMPLE = SHARED_DATA / "vod_example_set" / "example_set"
+RAFLOW = SHARED_DATA / "raflow_demo"
+
+
+def require(path: Path) -> Path:
+    """Skip the calling test when a real recording from ../shared/data is absent."""
+    if not path.exists():
+        pytest.skip(f"real data not available: {path} (../shared/data is absent on this machine)")
+    return path
+
+
+@pytest.fixture
+def vod_bag() -> Path:
+    return require(VOD_BAGS / "vod_delft_23")
+
+
+@pytest.fixture
+def vod_example() -> Path:
+    return require(VOD_EXAMPLE)

@@ -1,0 +1,63 @@
+"""A small synthetic radar world for unit tests: static structure, a known trajectory, optional movers."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from super4dr_core.geometry import invert, make_pose, transform_points
+from super4dr_core.types import RadarScan
+
+
+def world_points(rng: np.random.Generator, n: int = 60000) -> np.ndarray:
+    """Building facades along a street, poles and parked boxes: points on surfaces, z in [-1.5, 4]."""
+    parts = []
+    for side in (-1, 1):  # facades at y = +-12 m with depth steps
+        x = rng.uniform(-20, 220, n // 3)
+        y = side * (12 + 2 * np.floor(np.mod(x, 40) / 20))
+        parts.append(np.stack([x, y, rng.uniform(-1.5, 4, x.size)], 1))
+    poles = rng.uniform(-20, 220, 60)
+    for i, px in enumerate(poles):
+        py = (-1) ** i * rng.uniform(4, 9)
+        a = rng.uniform(0, 2 * np.pi, 150)
+        parts.append(np.stack([px + 0.2 * np.cos(a), py + 0.2 * np.sin(a), rng.uniform(-1.5, 3, 150)], 1))
+    return np.concatenate(parts)
+
+
+def trajectory(n: int, dt: float = 0.1, speed: float = 8.0, yaw_rate: float = 0.05) -> list[np.ndarray]:
+    poses, T = [], np.eye(4)
+    for _ in range(n):
+        poses.append(T.copy())
+        step = make_pose(Rotation.from_euler("z", yaw_rate * dt).as_matrix(), [speed * dt, 0, 0])
+        T = T @ step
+    return poses
+
+
+def scans(n: int = 60, *, seed: int = 0, points: int = 250, noise_m: float = 0.05, with_rrv: bool = False,
+          movers: int = 0, dt: float = 0.1, speed: float = 8.0) -> tuple[list[RadarScan], list[np.ndarray]]:
+    """Scans (sensor frame, ~`points` each, 70 deg half FoV, 60 m range) and their true poses T_world_radar."""
+    rng = np.random.default_rng(seed)
+    world = world_points(rng)
+    poses = trajectory(n, dt, speed)
+    out = []
+    for k, T in enumerate(poses):
+        local = transform_points(invert(T), world)
+        r = np.linalg.norm(local, axis=1)
+        az = np.degrees(np.arctan2(local[:, 1], local[:, 0]))
+        vis = np.flatnonzero((r > 2) & (r < 60) & (np.abs(az) < 70))
+        pick = rng.choice(vis, size=min(points, vis.size), replace=False)
+        xyz = local[pick] + rng.normal(scale=noise_m, size=(pick.size, 3))
+        rrv = None
+        if with_rrv:
+            v_sensor = np.array([speed, 0.0, 0.0])
+            u = xyz / np.linalg.norm(xyz, axis=1, keepdims=True)
+            rrv = -u @ v_sensor + rng.normal(scale=0.05, size=pick.size)
+            if movers:
+                mx = rng.uniform(10, 30, (movers, 1))
+                mover_xyz = np.hstack([mx, rng.uniform(-3, 3, (movers, 1)), rng.uniform(-1, 1, (movers, 1))])
+                u_m = mover_xyz / np.linalg.norm(mover_xyz, axis=1, keepdims=True)
+                mover_v = np.array([-10.0, 0.0, 0.0])  # oncoming traffic
+                xyz = np.vstack([xyz, mover_xyz])
+                rrv = np.concatenate([rrv, u_m @ (mover_v - v_sensor)])
+        out.append(RadarScan(stamp_ns=1_000_000_000 + int(k * dt * 1e9), frame_id="radar", xyz=xyz, rrv=rrv))
+    return out, poses

@@ -1,0 +1,65 @@
+"""Doppler ego-velocity on real radar: VoD frames (reference from v_r_compensated) and RaFlow sequences."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from conftest import RAFLOW, require
+from super4dr_core.odometry.config import DopplerConfig
+from super4dr_core.odometry.doppler import dynamic_mask, estimate_ego_velocity
+
+
+def _vod_frames(vod_example):
+    for path in sorted((vod_example / "radar" / "training" / "velodyne").glob("*.bin")):
+        yield path.stem, np.fromfile(path, dtype=np.float32).reshape(-1, 7)
+
+
+def test_vod_ego_velocity_matches_compensated_reference(vod_example):
+    for name, raw in _vod_frames(vod_example):
+        xyz, v_r, v_comp = raw[:, :3].astype(np.float64), raw[:, 4], raw[:, 5]
+        u = xyz / np.linalg.norm(xyz, axis=1, keepdims=True)
+        v_ref, *_ = np.linalg.lstsq(u, v_comp - v_r, rcond=None)  # v_comp - v_r = u . v_sensor exactly
+        est = estimate_ego_velocity(xyz, v_r)
+        assert est.valid, (name, est.reason)
+        assert np.linalg.norm(est.velocity_mps[:2] - v_ref[:2]) < 0.05, (name, est.velocity_mps, v_ref)
+        assert abs(est.velocity_mps[2] - v_ref[2]) < 0.25
+        # the points the estimator calls static are those the sensor's compensation calls (nearly) static
+        static = ~dynamic_mask(xyz, v_r, est.velocity_mps, 0.5)
+        assert np.mean(np.abs(v_comp[static]) < 0.5) > 0.95
+
+
+def test_invalid_when_points_are_too_few_or_inconsistent():
+    rng = np.random.default_rng(0)
+    xyz = rng.uniform(5, 30, (5, 3))
+    assert not estimate_ego_velocity(xyz, rng.normal(size=5)).valid
+    xyz = rng.uniform(5, 30, (100, 3))
+    noise = rng.uniform(-10, 10, 100)  # no ego-motion explains these
+    est = estimate_ego_velocity(xyz, noise, DopplerConfig(min_inlier_ratio=0.5))
+    assert not est.valid and est.reason
+
+
+def _raflow_velocity(pc):
+    xyz = np.stack([pc["car_loc_x"], pc["car_loc_y"], pc["car_loc_z"]], axis=1)
+    est = estimate_ego_velocity(xyz, np.asarray(pc["car_vel_r"]))
+    assert est.valid, est.reason
+    return est.velocity_mps
+
+
+def test_raflow_velocity_is_consistent_between_consecutive_frames():
+    """RaFlow pairs that chain (pc2 of one file is pc1 of another) are 0.1 s apart: ego-velocity barely changes.
+
+    Measured over the 62 chained pairs of the demo data: median change 0.13 m/s, 90th percentile 0.8 m/s.
+    """
+    frames = [json.loads(p.read_text()) for p in sorted(require(RAFLOW).glob("*/*.json"))]
+    key = lambda pc: (len(pc["car_loc_x"]), round(pc["car_loc_x"][0], 5))  # noqa: E731
+    by_first = {key(f["pc1"]): f for f in frames}
+    changes = []
+    for f in frames:
+        nxt = by_first.get(key(f["pc2"]))
+        if nxt is not None:
+            changes.append(np.linalg.norm(_raflow_velocity(f["pc1"]) - _raflow_velocity(nxt["pc1"])))
+    assert len(changes) >= 50
+    assert np.median(changes) < 0.2
+    assert np.percentile(changes, 90) < 1.0

@@ -1,0 +1,63 @@
+"""SE(3) identities and the weighted Kabsch solver."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from super4dr_core.geometry import (
+    interpolate_pose, invert, make_pose, matrix_to_quat, quat_to_matrix, se3_exp, se3_log, transform_points,
+    weighted_kabsch,
+)
+
+
+def _random_pose(rng, scale=5.0):
+    return make_pose(Rotation.random(random_state=rng.integers(1 << 31)).as_matrix(), rng.normal(size=3) * scale)
+
+
+def test_pose_times_inverse_is_identity():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        T = _random_pose(rng)
+        np.testing.assert_allclose(T @ invert(T), np.eye(4), atol=1e-12)
+
+
+def test_quaternion_roundtrip_and_sign():
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        R = Rotation.random(random_state=rng.integers(1 << 31)).as_matrix()
+        q = matrix_to_quat(R)
+        assert q[3] >= 0
+        np.testing.assert_allclose(quat_to_matrix(q), R, atol=1e-12)
+
+
+def test_se3_exp_log_inverse():
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        xi = np.concatenate([rng.normal(size=3), rng.normal(size=3) * 0.5])
+        np.testing.assert_allclose(se3_log(se3_exp(xi)), xi, atol=1e-10)
+
+
+def test_weighted_kabsch_recovers_transform_and_ignores_zero_weight_outliers():
+    rng = np.random.default_rng(3)
+    src = rng.uniform(-20, 20, (200, 3))
+    T = _random_pose(rng)
+    dst = transform_points(T, src)
+    np.testing.assert_allclose(weighted_kabsch(src, dst), T, atol=1e-9)
+    w = np.ones(200)
+    dst[:30] += rng.normal(size=(30, 3)) * 10
+    w[:30] = 0
+    np.testing.assert_allclose(weighted_kabsch(src, dst, w), T, atol=1e-9)
+    with pytest.raises(ValueError):
+        weighted_kabsch(src[:2], dst[:2])
+
+
+def test_interpolate_pose_endpoints_and_middle():
+    T0 = make_pose(t=[0, 0, 0])
+    T1 = make_pose(Rotation.from_euler("z", 90, degrees=True).as_matrix(), [2, 0, 0])
+    np.testing.assert_allclose(interpolate_pose(T0, T1, 0.0), T0, atol=1e-12)
+    np.testing.assert_allclose(interpolate_pose(T0, T1, 1.0), T1, atol=1e-12)
+    mid = interpolate_pose(T0, T1, 0.5)
+    assert mid[0, 3] == pytest.approx(1.0)
+    assert Rotation.from_matrix(mid[:3, :3]).as_euler("zyx", degrees=True)[0] == pytest.approx(45.0)

@@ -1,0 +1,107 @@
+"""RadarOdometry on synthetic sequences (known truth) and on a real VoD recording."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import synthetic
+from super4dr_core.eval.trajectory import evaluate_odometry, relative_errors
+from super4dr_core.geometry import invert
+from super4dr_core.io.bags import BagReader
+from super4dr_core.odometry import OdometryConfig, RadarOdometry
+from super4dr_core.odometry.config import DopplerConfig
+from super4dr_core.types import RadarScan, Trajectory
+
+
+def _run(scans, config=None):
+    odo = RadarOdometry(config)
+    poses = [odo.register_scan(s) for s in scans]
+    return odo, np.asarray(poses)
+
+
+def test_tracks_synthetic_sequence():
+    scans, truth = synthetic.scans(80)
+    odo, est = _run(scans)
+    assert odo.last_step.status == "registered"
+    end_err = np.linalg.norm(est[-1][:3, 3] - truth[-1][:3, 3])
+    length = np.linalg.norm(np.diff([T[:3, 3] for T in truth], axis=0), axis=1).sum()
+    assert end_err / length < 0.01, end_err
+    assert np.isfinite(odo.last_step.covariance).all() and np.all(np.diag(odo.last_step.covariance) > 0)
+
+
+def test_first_pose_is_identity_and_odom_is_first_radar_frame():
+    scans, _ = synthetic.scans(3)
+    odo, est = _run(scans)
+    np.testing.assert_array_equal(est[0], np.eye(4))
+    assert odo.stamps_ns == [s.stamp_ns for s in scans]
+
+
+def test_sparse_scan_skipped_and_motion_model_carries_pose():
+    scans, truth = synthetic.scans(30)
+    scans[20] = RadarScan(stamp_ns=scans[20].stamp_ns, frame_id="radar", xyz=np.zeros((2, 3)) + 5)
+    scans[21] = RadarScan(stamp_ns=scans[21].stamp_ns, frame_id="radar", xyz=np.zeros((0, 3)))
+    odo = RadarOdometry()
+    statuses = []
+    for s in scans:
+        odo.register_scan(s)
+        statuses.append(odo.last_step.status)
+    assert statuses[20] == statuses[21] == "skipped"
+    # constant velocity over the gap: the skipped poses advance by the last registered motion (~0.8 m per scan)
+    steps = [invert(odo.poses[k - 1]) @ odo.poses[k] for k in (19, 20, 21)]
+    np.testing.assert_allclose(steps[1], steps[0], atol=1e-9)
+    np.testing.assert_allclose(steps[2], steps[0], atol=1e-9)
+    assert np.linalg.norm(steps[0][:3, 3]) == pytest.approx(0.8, abs=0.15)
+    assert np.linalg.norm(odo.poses[-1][:3, 3] - truth[-1][:3, 3]) < 0.5
+
+
+def test_time_going_backwards_resets():
+    scans, _ = synthetic.scans(20)
+    odo = RadarOdometry()
+    for s in scans + scans[:5]:
+        odo.register_scan(s)
+    assert len(odo.poses) == 5
+    np.testing.assert_array_equal(odo.poses[0], np.eye(4))
+    assert odo.stamps_ns[0] == scans[0].stamp_ns
+
+
+def test_doppler_prior_and_moving_point_rejection():
+    scans, truth = synthetic.scans(50, seed=4, with_rrv=True, movers=60)
+    with_doppler, est = _run(scans)
+    assert with_doppler.last_step.ego_velocity.valid
+    v = with_doppler.last_step.ego_velocity.velocity_mps
+    np.testing.assert_allclose(v[:2], [8.0, 0], atol=0.1)
+    assert abs(v[2]) < 0.3  # the narrow elevation spread leaves v_z weakly observed
+    n_used = len(with_doppler.last_step.points_radar)
+    assert n_used <= len(scans[-1]) - 55  # the 60 movers are gone
+    _, est_blind = _run(scans, OdometryConfig(doppler=DopplerConfig(enabled=False)))
+    t_doppler, _, _ = relative_errors(np.asarray(truth), est, lengths_m=(10, 20, 30), step_frames=5)
+    t_blind, _, _ = relative_errors(np.asarray(truth), est_blind, lengths_m=(10, 20, 30), step_frames=5)
+    # measured (seeds 4-6): 0.005-0.010 with Doppler, 0.040-0.045 without
+    assert t_doppler < 0.015
+    assert t_doppler < 0.5 * t_blind
+
+
+def test_real_vod_sequence(vod_bag):
+    """vod_delft_23 (85 m, -87 deg yaw), xyz only. Measured: t_rel 0.028 m/m, r_rel 0.043 deg/m."""
+    with BagReader(vod_bag) as bag:
+        scans = list(bag.radar_scans("/radar/points"))
+        gt = Trajectory(*bag.odometry("/ground_truth/odom"))
+    odo, est = _run(scans)
+    m = evaluate_odometry(gt, Trajectory(odo.stamps_ns, est))
+    assert m.frames == 267 and m.segments > 10
+    assert m.t_rel < 0.04 and m.r_rel < 0.07, m
+    # sanity of the metric itself: the same trajectory at half scale is far worse
+    half = est.copy()
+    half[:, :3, 3] *= 0.5
+    assert evaluate_odometry(gt, Trajectory(odo.stamps_ns, half)).t_rel > 0.4
+
+
+def test_reset_clears_state():
+    scans, _ = synthetic.scans(10)
+    odo, _ = _run(scans)
+    odo.reset()
+    assert odo.poses == [] and len(odo.local_map) == 0
+    odo.register_scan(scans[5])
+    np.testing.assert_array_equal(odo.last_pose, np.eye(4))
+    assert invert(odo.last_pose).shape == (4, 4)
