@@ -25,7 +25,7 @@ $(VENV)/.project-stamp: $(VENV)/.deps-stamp $(PROJECT_SOURCES)
 	touch $@
 
 demo: setup
-	$(ROSENV) && $(PY) scripts/demo.py --out out/demo
+	$(ROSENV) && $(PY) -m super4dr_ros.demo --out out/demo
 
 test: setup
 	$(ROSENV) && $(PY) -m pytest -q test

@@ -59,9 +59,10 @@ def orthonormalized(T: np.ndarray) -> np.ndarray:
 
 
 def rotation_angle_rad(R: np.ndarray) -> float:
-    """Geodesic angle of a rotation matrix, robust near 0 and pi."""
+    """Geodesic angle of a rotation matrix; atan2 keeps it accurate near 0, where arccos is not."""
+    sin = 0.5 * np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
     cos = (np.trace(R) - 1.0) / 2.0
-    return float(np.arccos(np.clip(cos, -1.0, 1.0)))
+    return float(np.arctan2(sin, cos))
 
 
 def skew(v: np.ndarray) -> np.ndarray:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import synthetic
+from super4dr_core.sim import simple_world as synthetic
 from super4dr_core.eval.trajectory import evaluate_odometry, relative_errors
 from super4dr_core.geometry import invert
 from super4dr_core.io.bags import BagReader

@@ -1,4 +1,7 @@
-"""A small synthetic radar world for unit tests: static structure, a known trajectory, optional movers."""
+"""A small synthetic radar world: static street structure, a known trajectory, optional movers and Doppler.
+
+Deterministic from a seed. The full radar-camera simulator is a separate, larger module.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +10,8 @@ from scipy.spatial.transform import Rotation
 
 from super4dr_core.geometry import invert, make_pose, transform_points
 from super4dr_core.types import RadarScan
+
+__all__ = ["record", "scans", "trajectory", "world_points"]
 
 
 def world_points(rng: np.random.Generator, n: int = 60000) -> np.ndarray:
@@ -61,3 +66,20 @@ def scans(n: int = 60, *, seed: int = 0, points: int = 250, noise_m: float = 0.0
                 rrv = np.concatenate([rrv, u_m @ (mover_v - v_sensor)])
         out.append(RadarScan(stamp_ns=1_000_000_000 + int(k * dt * 1e9), frame_id="radar", xyz=xyz, rrv=rrv))
     return out, poses
+
+
+def record(path, n: int = 200, *, seed: int = 0, with_rrv: bool = True, movers: int = 10
+           ) -> tuple[list[RadarScan], list[np.ndarray]]:
+    """Write a rosbag2 MCAP with /radar/points (x, y, z[, v_r]) and /ground_truth/odom (odom -> radar);
+    returns the scans and true poses written."""
+    from msg_adapters import RosbagsFactory, build_odometry, scan_to_pointcloud2
+    from super4dr_core.io.bags import BagWriter
+
+    radar, truth = scans(n, seed=seed, with_rrv=with_rrv, movers=movers)
+    with BagWriter(path) as writer:
+        factory = RosbagsFactory(writer.typestore)
+        for scan, T in zip(radar, truth):
+            writer.write("/radar/points", scan_to_pointcloud2(scan, factory), scan.stamp_ns)
+            writer.write("/ground_truth/odom", build_odometry(T, scan.stamp_ns, "odom", "radar", factory),
+                         scan.stamp_ns)
+    return radar, truth

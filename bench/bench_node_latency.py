@@ -1,0 +1,107 @@
+"""Benchmark: odom_node latency (PointCloud2 publish -> Odometry receive) at 15 Hz, across processes, loopback DDS.
+
+    python bench/bench_node_latency.py [--bag ../shared/data/vod_radar_xyz/vod_delft_24] [--count 300]
+Without the bag, the scans come from super4dr_core.sim.simple_world.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from super4dr_ros.loopback import apply_loopback_env  # noqa: E402
+
+apply_loopback_env(int(os.environ.get("ROS_DOMAIN_ID", "77")))
+
+
+def load_scans(bag: Path | None):
+    if bag is not None and bag.exists():
+        from super4dr_core.io.bags import BagReader
+
+        with BagReader(bag) as b:
+            return list(b.radar_scans("/radar/points")), str(bag)
+    from super4dr_core.sim import simple_world as synthetic
+
+    return synthetic.scans(300)[0], "synthetic world"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--bag", type=Path, default=ROOT.parent / "shared/data/vod_radar_xyz/vod_delft_24")
+    ap.add_argument("--count", type=int, default=300)
+    ap.add_argument("--rate", type=float, default=15.0)
+    ap.add_argument("--out", type=Path, default=Path("out/bench/node_latency.json"))
+    args = ap.parse_args()
+
+    import rclpy
+    from nav_msgs.msg import Odometry
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import PointCloud2
+
+    from msg_adapters import scan_to_pointcloud2
+
+    scans, source = load_scans(args.bag)
+    node_proc = subprocess.Popen([str(Path(sys.prefix) / "bin" / "odom_node"), "--ros-args", "-p",
+                                  "map.publish_period_s:=1.0"], start_new_session=True,
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    rclpy.init()
+    node = rclpy.create_node("super4dr_latency_bench")
+    sent: dict[int, float] = {}
+    latency_ms: list[float] = []
+
+    def on_odom(msg: Odometry) -> None:
+        key = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        if key in sent:
+            latency_ms.append(1000 * (time.perf_counter() - sent.pop(key)))
+
+    pub = node.create_publisher(PointCloud2, "radar/points", qos_profile_sensor_data)
+    node.create_subscription(Odometry, "odom", on_odom, 100)
+    try:
+        deadline = time.monotonic() + 20
+        while (pub.get_subscription_count() == 0 or node.count_publishers("odom") == 0) and \
+                time.monotonic() < deadline:
+            rclpy.spin_once(node, timeout_sec=0.05)
+        period = 1.0 / args.rate
+        t_next = time.perf_counter()
+        stamp0 = time.time_ns()
+        for i in range(args.count):
+            scan = scans[i % len(scans)]
+            scan.stamp_ns = stamp0 + int(i * period * 1e9)  # monotonic stamps across wrap-arounds
+            msg = scan_to_pointcloud2(scan)
+            while time.perf_counter() < t_next:
+                rclpy.spin_once(node, timeout_sec=max(0.0, t_next - time.perf_counter()))
+            sent[scan.stamp_ns] = time.perf_counter()
+            pub.publish(msg)
+            t_next += period
+        end = time.monotonic() + 3
+        while sent and time.monotonic() < end:
+            rclpy.spin_once(node, timeout_sec=0.05)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+        os.killpg(node_proc.pid, signal.SIGINT)
+        node_proc.wait(10)
+    lat = np.asarray(latency_ms)
+    result = {"source": source, "rate_hz": args.rate, "sent": args.count, "received": int(lat.size),
+              "p50_ms": float(np.percentile(lat, 50)) if lat.size else None,
+              "p99_ms": float(np.percentile(lat, 99)) if lat.size else None}
+    print(f"node latency at {args.rate:.0f} Hz ({source}): received {lat.size}/{args.count}, "
+          f"p50 {result['p50_ms']:.2f} ms, p99 {result['p99_ms']:.2f} ms")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

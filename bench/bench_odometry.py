@@ -1,0 +1,99 @@
+"""Benchmark: our geometric odometry vs KISS-ICP (Python API, frame-to-map, voxel 0.5 m, max range 100 m) on the
+same frames of every bag in a data folder, in one process. Prints a table and writes JSON.
+
+    python bench/bench_odometry.py --data ../shared/data/vod_radar_xyz [--out out/bench/odometry.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from super4dr_core.eval.trajectory import evaluate_odometry  # noqa: E402
+from super4dr_core.io.bags import BagReader  # noqa: E402
+from super4dr_core.odometry import RadarOdometry  # noqa: E402
+from super4dr_core.types import Trajectory  # noqa: E402
+
+
+def find_bags(data: Path) -> list[Path]:
+    return sorted(p.parent for p in data.glob("*/metadata.yaml"))
+
+
+def run_ours(scans) -> tuple[np.ndarray, list[float]]:
+    odo = RadarOdometry()
+    poses, times = [], []
+    for s in scans:
+        t0 = time.perf_counter()
+        poses.append(odo.register_scan(s))
+        times.append(time.perf_counter() - t0)
+    return np.asarray(poses), times
+
+
+def run_kiss(scans) -> tuple[np.ndarray, list[float]]:
+    from kiss_icp.config import KISSConfig
+    from kiss_icp.kiss_icp import KissICP
+
+    cfg = KISSConfig()
+    cfg.mapping.voxel_size = 0.5
+    cfg.data.max_range = 100.0
+    cfg.data.deskew = False
+    kiss = KissICP(cfg)
+    poses, times = [], []
+    for s in scans:
+        t0 = time.perf_counter()
+        kiss.register_frame(s.xyz.astype(np.float64), np.zeros(len(s)))
+        times.append(time.perf_counter() - t0)
+        poses.append(kiss.last_pose.copy())
+    return np.asarray(poses), times
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", type=Path, default=Path("../shared/data/vod_radar_xyz"))
+    ap.add_argument("--topic", default="/radar/points")
+    ap.add_argument("--gt-topic", default="/ground_truth/odom")
+    ap.add_argument("--out", type=Path, default=Path("out/bench/odometry.json"))
+    args = ap.parse_args()
+    bags = find_bags(args.data)
+    if not bags:
+        print(f"no rosbag2 recordings under {args.data}: nothing to benchmark", file=sys.stderr)
+        return 0
+    rows = []
+    for bag_path in bags:
+        with BagReader(bag_path) as bag:
+            scans = list(bag.radar_scans(args.topic))
+            gt = Trajectory(*bag.odometry(args.gt_topic))
+        stamps = [s.stamp_ns for s in scans]
+        row = {"bag": bag_path.name, "frames": len(scans)}
+        for name, fn in (("ours", run_ours), ("kiss", run_kiss)):
+            poses, times = fn(scans)
+            m = evaluate_odometry(gt, Trajectory(stamps, poses))
+            row[name] = {"t_rel": m.t_rel, "r_rel": m.r_rel, "ate_m": m.ate_rmse_m,
+                         "ms_median": 1000 * float(np.median(times))}
+        rows.append(row)
+    keys = ("t_rel", "r_rel", "ate_m", "ms_median")
+    mean = {n: {k: float(np.mean([r[n][k] for r in rows])) for k in keys} for n in ("ours", "kiss")}
+    hdr = f"{'bag':14s} {'frames':>6s} | " + " ".join(f"{'ours ' + k:>14s}" for k in keys) + " | " + \
+        " ".join(f"{'kiss ' + k:>14s}" for k in keys)
+    print(hdr)
+    print("-" * len(hdr))
+    for r in rows + [{"bag": "MEAN", "frames": sum(r["frames"] for r in rows), **mean}]:
+        print(f"{r['bag']:14s} {r['frames']:6d} | " + " ".join(f"{r['ours'][k]:14.4f}" for k in keys) + " | "
+              + " ".join(f"{r['kiss'][k]:14.4f}" for k in keys))
+    ratios = {k: mean["ours"][k] / mean["kiss"][k] for k in keys}
+    print("ratio ours/KISS: " + ", ".join(f"{k} {v:.2f}x" for k, v in ratios.items()))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps({"bags": rows, "mean": mean, "ratio_ours_over_kiss": ratios}, indent=2))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,58 @@
+"""An in-process ROS probe: record topics and call Trigger services (tests, demo, benchmarks)."""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Callable
+
+
+class RosProbe:
+    """A node of its own context with a single-threaded executor. Set the DDS environment before creating it."""
+
+    def __init__(self, name: str = "super4dr_probe") -> None:
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        self._rclpy = rclpy
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def record(self, msg_type: type, topic: str) -> list[Any]:
+        """A list that fills with every message of `topic` (reliable, keep all) while the probe spins."""
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+        got: list[Any] = []
+        qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
+        self.node.create_subscription(msg_type, topic, got.append, qos)
+        return got
+
+    def spin_until(self, condition: Callable[[], bool], timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if condition():
+                return True
+            self.executor.spin_once(timeout_sec=0.05)
+        return condition()
+
+    def trigger(self, service: str, timeout_s: float = 10.0) -> Any:
+        """Call a std_srvs/Trigger service; TimeoutError if it is not there or does not answer."""
+        from std_srvs.srv import Trigger
+
+        client = self.node.create_client(Trigger, service)
+        try:
+            if not client.wait_for_service(timeout_sec=timeout_s):
+                raise TimeoutError(f"service {service} not available after {timeout_s} s")
+            future = client.call_async(Trigger.Request())
+            if not self.spin_until(future.done, timeout_s):
+                raise TimeoutError(f"service {service} did not answer in {timeout_s} s")
+            return future.result()
+        finally:
+            self.node.destroy_client(client)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self._rclpy.try_shutdown(context=self.context)

@@ -1,0 +1,37 @@
+"""Config model: validation, YAML and the shipped ROS parameter file."""
+
+from __future__ import annotations
+
+import pytest
+
+from conftest import ROOT
+from super4dr_core.config import dump_yaml, flatten, from_dict, load_yaml, to_dict, unflatten
+from super4dr_core.errors import ConfigError
+from super4dr_core.odometry import OdometryConfig
+from super4dr_core.pipeline import PipelineConfig
+from super4dr_ros.config import OdomNodeConfig
+
+
+def test_shipped_params_file_equals_the_defaults():
+    assert load_yaml(OdomNodeConfig, ROOT / "config" / "odom_node.yaml") == OdomNodeConfig()
+
+
+def test_validation_errors_name_the_key():
+    with pytest.raises(ConfigError, match="registration.max_iteration"):
+        from_dict(OdometryConfig, {"registration": {"max_iteration": 3}})
+    with pytest.raises(ConfigError, match="preprocess.max_range_m must be a number"):
+        from_dict(OdometryConfig, {"preprocess": {"max_range_m": "far"}})
+    with pytest.raises(ConfigError, match="min_range_m < max_range_m"):
+        from_dict(OdometryConfig, {"preprocess": {"min_range_m": 50.0, "max_range_m": 10.0}})
+    with pytest.raises(ConfigError, match="estimator must be one of"):
+        from_dict(OdometryConfig, {"estimator": "magic"})
+    with pytest.raises(ConfigError, match="7 values"):
+        from_dict(PipelineConfig, {"extrinsics": {"base_radar": [1.0, 2.0]}})
+
+
+def test_int_accepted_for_float_and_yaml_roundtrip(tmp_path):
+    cfg = from_dict(PipelineConfig, {"preprocess": {"max_range_m": 80}, "fields": {"velocity": "doppler"}})
+    assert cfg.preprocess.max_range_m == 80.0 and isinstance(cfg.preprocess.max_range_m, float)
+    dump_yaml(cfg, tmp_path / "c.yaml")
+    assert load_yaml(PipelineConfig, tmp_path / "c.yaml") == cfg
+    assert from_dict(PipelineConfig, unflatten(flatten(to_dict(cfg)))) == cfg

@@ -1,0 +1,128 @@
+"""odom_node as a separate process, fed by `super4dr replay`: real VoD bag and a synthetic bag with Doppler."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from super4dr_core.sim import simple_world as synthetic
+from msg_adapters import RosbagsFactory, scan_to_pointcloud2
+from msg_adapters.builders import odometry_to_pose
+from proc_helpers import exe, run, start, stop
+from ros_helpers import ros_probe  # noqa: F401  (fixture)
+from super4dr_core.errors import TrajectoryFormatError
+from super4dr_core.eval.trajectory import evaluate_odometry
+from super4dr_core.geometry import invert
+from super4dr_core.io.bags import BagReader, BagWriter
+from super4dr_core.io.trajectory_files import read_tum
+from super4dr_core.mapping.export import read_points_ply
+from super4dr_core.types import RadarScan, Trajectory
+
+pytestmark = pytest.mark.timeout(240)
+
+
+def _node(tmp_path, *params: str):
+    args = [exe("odom_node"), "--ros-args", "-p", f"output.dir:={tmp_path / 'saved'}", "-p",
+            "map.publish_period_s:=0.5"]
+    for p in params:
+        args += ["-p", p]
+    return start(args, tmp_path / "node.log")
+
+
+def test_replayed_vod_bag_matches_offline_cli(vod_bag, tmp_path, ros_probe):
+    from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import PointCloud2
+
+    odoms = ros_probe.record(Odometry, "/odom")
+    maps = ros_probe.record(PointCloud2, "/map")
+    node = _node(tmp_path)
+    code = None
+    try:
+        assert ros_probe.spin_until(lambda: ros_probe.node.count_publishers("/odom") > 0, 20), "node not up"
+        replay = start([exe("super4dr"), "replay", str(vod_bag), "--rate", "2", "--topics", "/radar/points"],
+                       tmp_path / "replay.log")
+        assert ros_probe.spin_until(lambda: len(odoms) >= 267, 120), f"{len(odoms)} of 267 odometry messages"
+        assert replay.wait(30) == 0, (tmp_path / "replay.log").read_text()
+        ros_probe.spin_until(lambda: False, 1.0)  # nothing more may arrive
+        assert len(odoms) == 267
+        assert ros_probe.spin_until(lambda: len(maps) > 0, 5)
+
+        saved = ros_probe.trigger("/super4dr_odometry/save_map")
+        assert saved.success, saved.message
+        assert read_points_ply(tmp_path / "saved" / "map.ply").shape[0] > 1000
+        assert len(read_tum(tmp_path / "saved" / "trajectory.tum")) == 267
+        reset = ros_probe.trigger("/super4dr_odometry/reset")
+        assert reset.success
+    finally:
+        code = stop(node)
+    log = (tmp_path / "node.log").read_text()
+    assert code == 0, log  # SIGINT: clean shutdown
+    assert "no radial-velocity field" in log and log.count("no radial-velocity field") == 1
+
+    msg0 = odoms[0]
+    assert msg0.header.frame_id == "odom" and msg0.child_frame_id == "base_link"
+    assert np.asarray(msg0.pose.covariance).reshape(6, 6).trace() >= 0
+    stamps, poses = zip(*(odometry_to_pose(m) for m in odoms))
+    online = Trajectory(np.asarray(stamps), np.asarray(poses))
+
+    r = run([exe("super4dr"), "odometry", str(vod_bag), "--out", str(tmp_path / "cli"), "--quiet"])
+    assert r.returncode == 0, r.stderr
+    offline = read_tum(tmp_path / "cli" / "trajectory.tum")
+    np.testing.assert_array_equal(online.stamps_ns, offline.stamps_ns)
+    assert np.abs(online.poses[:, :3, 3] - offline.poses[:, :3, 3]).max() < 1e-6
+
+    with BagReader(vod_bag) as bag:
+        gt = Trajectory(*bag.odometry("/ground_truth/odom"))
+    m = evaluate_odometry(gt, online)
+    assert m.t_rel < 0.04, m  # measured 0.028 m/m on vod_delft_23
+
+
+def _doppler_bag(path, n=30):
+    scans, _ = synthetic.scans(n, with_rrv=True, movers=20)
+    scans[10] = RadarScan(stamp_ns=scans[10].stamp_ns, frame_id="radar", xyz=np.zeros((0, 3)),
+                          rrv=np.zeros(0))
+    with BagWriter(path) as w:
+        f = RosbagsFactory(w.typestore)
+        for s in scans:
+            w.write("/radar/points", scan_to_pointcloud2(s, f), s.stamp_ns)
+    return scans
+
+
+def test_looped_replay_resets_and_sparse_scans_are_skipped(tmp_path, ros_probe):
+    from nav_msgs.msg import Odometry
+
+    _doppler_bag(tmp_path / "rec", 30)
+    odoms = ros_probe.record(Odometry, "/odom")
+    node = _node(tmp_path, "input.qos:=reliable")
+    replay = None
+    try:
+        assert ros_probe.spin_until(lambda: ros_probe.node.count_publishers("/odom") > 0, 20)
+        replay = start([exe("super4dr"), "replay", str(tmp_path / "rec"), "--rate", "4", "--loop"],
+                       tmp_path / "replay.log")
+        assert ros_probe.spin_until(lambda: len(odoms) >= 70, 60), len(odoms)
+    finally:
+        if replay is not None:
+            stop(replay)
+        stop(node)
+    log = (tmp_path / "node.log").read_text()
+    assert "time went backwards" in log
+    assert "usable points" in log and "skipped" in log
+    assert "no radial-velocity field" not in log
+    # after the loop restarts, the odometry starts again from the identity
+    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in odoms]
+    restart = next(i for i in range(1, len(stamps)) if stamps[i] < stamps[i - 1])
+    p = odoms[restart].pose.pose.position
+    assert (p.x, p.y, p.z) == (0.0, 0.0, 0.0)
+    # the synthetic world moves at 0.8 m per scan; Doppler + registration track it
+    step = odometry_to_pose(odoms[restart - 1])[1]
+    before = odometry_to_pose(odoms[restart - 2])[1]
+    assert np.linalg.norm((invert(before) @ step)[:3, 3]) == pytest.approx(0.8, abs=0.1)
+
+
+def test_bad_parameters_exit_with_a_clear_message(tmp_path):
+    node = _node(tmp_path, "preprocess.max_range_m:=-5.0")
+    code = node.wait(30)
+    log = (tmp_path / "node.log").read_text()
+    assert code == 2 and "min_range_m < max_range_m" in log and "Traceback" not in log
+    with pytest.raises(TrajectoryFormatError):
+        read_tum(tmp_path / "saved" / "trajectory.tum")

@@ -1,0 +1,57 @@
+"""What `make setup` installs: console scripts, ament index, lib/ shims, share/; and core purity."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from conftest import ROOT
+from proc_helpers import exe, run
+
+PREFIX = Path(sys.prefix)
+
+
+def test_console_scripts_and_ros2_run_layout():
+    for name in ("odom_node", "map_optimizer_node", "super4dr"):
+        exe(name)
+    for name in ("odom_node", "map_optimizer_node"):
+        shim = PREFIX / "lib" / "super4dr_ros" / name
+        assert shim.exists() and os.access(shim, os.X_OK), shim
+
+
+def test_ament_index_knows_the_package():
+    code = ("from ament_index_python.packages import get_package_share_directory as g, get_package_prefix as p;"
+            "print(g('super4dr_ros')); print(p('super4dr_ros'))")
+    env = dict(os.environ, AMENT_PREFIX_PATH=str(PREFIX))
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr
+    share = Path(r.stdout.split()[0])
+    assert (share / "package.xml").exists() and (share / "config" / "odom_node.yaml").exists()
+    assert (share / "launch" / "super4dr.launch.py").exists()
+    assert (share / "config" / "fastdds_loopback.xml").exists()
+
+
+def test_map_optimizer_placeholder_says_not_implemented():
+    r = run([str(PREFIX / "lib" / "super4dr_ros" / "map_optimizer_node")])
+    assert r.returncode == 1 and "not implemented yet" in r.stderr
+
+
+def test_core_never_imports_rclpy():
+    mods = [p.relative_to(ROOT).with_suffix("").as_posix().replace("/", ".")
+            for p in (ROOT / "super4dr_core").rglob("*.py") if p.name != "__init__.py"]
+    mods += [p.relative_to(ROOT).with_suffix("").as_posix().replace("/", ".")
+             for p in (ROOT / "msg_adapters").rglob("*.py")]
+    code = "import importlib, sys\n" + "".join(f"importlib.import_module({m!r})\n" for m in mods) + \
+        "bad = [m for m in sys.modules if m.split('.')[0] in ('rclpy', 'sensor_msgs', 'nav_msgs', 'std_msgs')]\n" \
+        "assert not bad, bad\n"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 0, r.stderr
+
+
+def test_package_xml_declares_runtime_dependencies():
+    xml = (ROOT / "package.xml").read_text()
+    assert '<package format="3">' in xml
+    for dep in ("rclpy", "sensor_msgs", "nav_msgs", "geometry_msgs", "std_srvs", "python3-numpy"):
+        assert f"<exec_depend>{dep}</exec_depend>" in xml

@@ -1,0 +1,34 @@
+"""Voxel map: voxel means, bounded size, PLY export."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from super4dr_core.mapping.export import read_points_ply, write_points_ply
+from super4dr_core.mapping.radar_map import VoxelMap
+
+
+def test_voxel_means_and_merging():
+    m = VoxelMap(voxel_size_m=1.0)
+    m.add(np.array([[0.2, 0.2, 0.2], [0.4, 0.4, 0.4], [5.5, 0.5, 0.5]]))
+    m.add(np.array([[0.6, 0.6, 0.6]]))
+    pts = m.points()
+    assert len(m) == 2
+    np.testing.assert_allclose(sorted(pts[:, 0]), [0.4, 5.5])
+
+
+def test_bounded_memory_keeps_the_nearest_voxels():
+    m = VoxelMap(voxel_size_m=1.0, max_voxels=100)
+    for k in range(10):
+        m.add(np.stack([np.arange(50) + 50.0 * k, np.zeros(50), np.zeros(50)], 1) + 0.5,
+              sensor_position=np.array([50.0 * k + 25, 0, 0]))
+    assert len(m) == 100
+    assert m.points()[:, 0].min() >= 400  # the first scans' voxels, farthest from the sensor, are gone
+    m.add(np.array([[1000.5, 0.5, 0.5]]), sensor_position=np.array([1000.0, 0, 0]))
+    assert len(m) == 100 and np.isclose(m.points()[:, 0], 1000.5).any()
+
+
+def test_ply_roundtrip(tmp_path):
+    pts = np.random.default_rng(0).normal(size=(500, 3))
+    write_points_ply(tmp_path / "m.ply", pts)
+    np.testing.assert_allclose(read_points_ply(tmp_path / "m.ply"), pts.astype(np.float32))
