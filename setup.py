@@ -20,7 +20,7 @@ setup(
         # `ros2 run super4dr_ros <exe>` looks in <prefix>/lib/<pkg>; pip puts console scripts in <prefix>/bin.
         (f"lib/{PACKAGE}", [f"scripts/{name}" for name in EXECUTABLES]),
     ],
-    install_requires=["numpy", "scipy", "rosbags", "pyyaml", "tqdm"],
+    install_requires=["numpy", "scipy", "numba", "rosbags", "pyyaml", "tqdm"],
     zip_safe=True,
     maintainer="Super4DR developers",
     maintainer_email="dev@super4dr.invalid",

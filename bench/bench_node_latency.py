@@ -52,8 +52,8 @@ def main() -> int:
     from msg_adapters import scan_to_pointcloud2
 
     scans, source = load_scans(args.bag)
-    node_proc = subprocess.Popen([str(Path(sys.prefix) / "bin" / "odom_node"), "--ros-args", "-p",
-                                  "map.publish_period_s:=1.0"], start_new_session=True,
+    node_proc = subprocess.Popen([os.environ.get("BENCH_NODE", str(Path(sys.prefix) / "bin" / "odom_node")), "--ros-args", "-p",
+                                  "map.publish_period_s:=" + os.environ.get("BENCH_MAP_PERIOD", "1.0")], start_new_session=True,
                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     rclpy.init()
     node = rclpy.create_node("super4dr_latency_bench")

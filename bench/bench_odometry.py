@@ -27,6 +27,9 @@ def find_bags(data: Path) -> list[Path]:
 
 
 def run_ours(scans) -> tuple[np.ndarray, list[float]]:
+    from super4dr_core.odometry.nn_grid import warm_up
+
+    warm_up()
     odo = RadarOdometry()
     poses, times = [], []
     for s in scans:
@@ -65,19 +68,19 @@ def main() -> int:
     if not bags:
         print(f"no rosbag2 recordings under {args.data}: nothing to benchmark", file=sys.stderr)
         return 0
-    rows = []
+    recordings = []
     for bag_path in bags:
         with BagReader(bag_path) as bag:
-            scans = list(bag.radar_scans(args.topic))
-            gt = Trajectory(*bag.odometry(args.gt_topic))
-        stamps = [s.stamp_ns for s in scans]
-        row = {"bag": bag_path.name, "frames": len(scans)}
-        for name, fn in (("ours", run_ours), ("kiss", run_kiss)):
+            recordings.append((bag_path.name, list(bag.radar_scans(args.topic)),
+                               Trajectory(*bag.odometry(args.gt_topic))))
+    rows = [{"bag": name, "frames": len(scans)} for name, scans, _ in recordings]
+    # all of ours first, then all of KISS-ICP: its TBB worker threads outlive each call and would compete
+    for name, fn in (("ours", run_ours), ("kiss", run_kiss)):
+        for row, (_, scans, gt) in zip(rows, recordings):
             poses, times = fn(scans)
-            m = evaluate_odometry(gt, Trajectory(stamps, poses))
+            m = evaluate_odometry(gt, Trajectory([s.stamp_ns for s in scans], poses))
             row[name] = {"t_rel": m.t_rel, "r_rel": m.r_rel, "ate_m": m.ate_rmse_m,
                          "ms_median": 1000 * float(np.median(times))}
-        rows.append(row)
     keys = ("t_rel", "r_rel", "ate_m", "ms_median")
     mean = {n: {k: float(np.mean([r[n][k] for r in rows])) for k in keys} for n in ("ours", "kiss")}
     hdr = f"{'bag':14s} {'frames':>6s} | " + " ".join(f"{'ours ' + k:>14s}" for k in keys) + " | " + \

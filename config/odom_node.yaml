@@ -10,13 +10,13 @@ super4dr_odometry:
       max_height_m: 3.0
       min_points: 10              # sparser scans are skipped; the motion model carries the pose
     registration:
-      max_iterations: 40
-      convergence_m: 0.001
+      max_iterations: 10          # accuracy is flat beyond ~6 on VoD; each costs a NN search
+      convergence_m: 0.01
       initial_threshold_m: 2.0    # correspondence threshold before the adaptive estimate exists
       min_threshold_m: 0.3
       max_threshold_m: 3.0
       min_motion_m: 0.1
-      local_map_scans: 60
+      local_map_scans: 80         # the local map: the last N registered scans
       min_correspondences: 8
     doppler:                      # used only when clouds carry radial velocity
       enabled: true
@@ -48,4 +48,4 @@ super4dr_odometry:
     output:
       dir: out/odometry           # ~/save_map writes map.ply, trajectory.tum, config.yaml here
     input:
-      qos: sensor_data            # or 'reliable'
+      qos: sensor_data            # best effort (matches any driver); 'reliable' for lossless bag replay

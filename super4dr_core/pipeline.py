@@ -83,7 +83,13 @@ class OdometryPipeline:
         self.poses.clear()
 
     def process(self, scan: RadarScan) -> tuple[np.ndarray, OdometryStep]:
-        """Register one scan: (T_odom_base (4, 4), the odometry's step report)."""
+        """Register one scan and add it to the map: (T_odom_base (4, 4), the odometry's step report)."""
+        T_odom_base, step = self.register(scan)
+        self.integrate(T_odom_base, step)
+        return T_odom_base, step
+
+    def register(self, scan: RadarScan) -> tuple[np.ndarray, OdometryStep]:
+        """The pose part of `process` (a node publishes it before `integrate` adds the scan to the map)."""
         T_odom_radar = self.odometry.register_scan(scan)
         step = self.odometry.last_step
         assert step is not None
@@ -93,12 +99,14 @@ class OdometryPipeline:
             self.poses.clear()
         # odom is the base frame at the first scan: T_odom_base = T_base_radar T_radar0_radar T_radar_base
         T_odom_base = self.T_base_radar @ T_odom_radar @ self.T_radar_base
-        if len(step.points_radar):
-            T_odom_radar_in_odom = self.T_base_radar @ T_odom_radar
-            self.map.add(transform_points(T_odom_radar_in_odom, step.points_radar), T_odom_base[:3, 3])
         self.stamps_ns.append(step.stamp_ns)
         self.poses.append(T_odom_base)
         return T_odom_base, step
+
+    def integrate(self, T_odom_base: np.ndarray, step: OdometryStep) -> None:
+        """Add the scan's static points to the voxel map."""
+        if len(step.points_radar):
+            self.map.add(transform_points(T_odom_base @ self.T_base_radar, step.points_radar), T_odom_base[:3, 3])
 
     def trajectory(self) -> Trajectory:
         return Trajectory(np.asarray(self.stamps_ns, dtype=np.int64),

@@ -81,7 +81,8 @@ def main(argv: list[str] | None = None) -> int:
 
     bindir = Path(sys.prefix) / "bin"
     node_log = open(out / "odom_node.log", "wb")
-    node = subprocess.Popen([str(bindir / "odom_node"), "--ros-args", "-p", f"output.dir:={out}"],
+    node = subprocess.Popen([str(bindir / "odom_node"), "--ros-args", "-p", f"output.dir:={out}",
+                             "-p", "input.qos:=reliable"],  # lossless replay
                             stdout=node_log, stderr=subprocess.STDOUT, start_new_session=True)
     probe = RosProbe("super4dr_demo")
     try:

@@ -6,6 +6,8 @@ from pathlib import Path as FsPath
 
 import numpy as np
 import rclpy
+from scipy.spatial.transform import Rotation
+from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -13,10 +15,11 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Trigger
 
-from msg_adapters import build_odometry, build_path, pointcloud2_to_scan, xyz_to_pointcloud2
+from msg_adapters import build_odometry, pointcloud2_to_scan, xyz_to_pointcloud2
 from super4dr_core.config import dump_yaml
 from super4dr_core.errors import Super4DRError
 from super4dr_core.geometry import invert
+from super4dr_core.odometry.nn_grid import warm_up
 from super4dr_core.pipeline import OdometryPipeline
 from super4dr_ros.config import OdomNodeConfig
 from super4dr_ros.params import declare_config
@@ -36,8 +39,11 @@ class OdomNode(Node):
         super().__init__("super4dr_odometry")
         self.config: OdomNodeConfig = declare_config(self, OdomNodeConfig)
         self.pipeline = OdometryPipeline(self.config)
+        warm_up()  # JIT kernels ready before the first scan arrives
         self._warned_xyz_only = False
         self._last_pose: tuple[int, np.ndarray] | None = None
+        self._path = Path()  # grows by one PoseStamped per scan; rebuilding it each period would stall the executor
+        self._path.header.frame_id = self.config.frames.odom
         frames = self.config.frames
 
         if self.config.input.qos == "reliable":
@@ -76,13 +82,14 @@ class OdomNode(Node):
             self._warned_xyz_only = True
             self.get_logger().warning("radar clouds have no radial-velocity field: Doppler prior and moving-point "
                                       "rejection are off (xyz-only odometry)")
-        T_odom_base, step = self.pipeline.process(scan)
+        T_odom_base, step = self.pipeline.register(scan)
         if step.time_reset:
-            self._last_pose = None
+            self._clear_trajectory()
             self.get_logger().warning("time went backwards (looped bag?): odometry reset")
         if step.status in ("skipped", "motion_model"):
             self.get_logger().warning(f"scan at {scan.stamp_ns * 1e-9:.3f} s: {step.message}")
         self.publish_odometry(step.stamp_ns, T_odom_base, step.covariance)
+        self.pipeline.integrate(T_odom_base, step)  # after publishing: the map is not on the latency path
 
     def publish_odometry(self, stamp_ns: int, T_odom_base: np.ndarray, cov_radar: np.ndarray) -> None:
         frames = self.config.frames
@@ -91,14 +98,16 @@ class OdomNode(Node):
         if self._last_pose is not None and stamp_ns > self._last_pose[0]:
             dt = (stamp_ns - self._last_pose[0]) * 1e-9
             delta = invert(self._last_pose[1]) @ T_odom_base
-            from scipy.spatial.transform import Rotation
-
             lin = delta[:3, 3] / dt
             ang = Rotation.from_matrix(delta[:3, :3]).as_rotvec() / dt
         self._last_pose = (stamp_ns, T_odom_base)
         msg = build_odometry(T_odom_base, stamp_ns, frames.odom, frames.base, pose_covariance=cov,
                              linear_velocity=lin, angular_velocity=ang)
         self.odom_pub.publish(msg)
+        pose = PoseStamped()
+        pose.header, pose.pose = msg.header, msg.pose.pose
+        self._path.poses.append(pose)
+        self._path.header.stamp = msg.header.stamp
         if self.tf_broadcaster is not None:
             from geometry_msgs.msg import TransformStamped
 
@@ -114,13 +123,16 @@ class OdomNode(Node):
         stamps = self.pipeline.stamps_ns
         if not stamps:
             return
-        frame = self.config.frames.odom
-        self.map_pub.publish(xyz_to_pointcloud2(self.pipeline.map.points(), stamps[-1], frame))
-        self.path_pub.publish(build_path(self.pipeline.poses, stamps, frame))
+        self.map_pub.publish(xyz_to_pointcloud2(self.pipeline.map.points(), stamps[-1], self.config.frames.odom))
+        self.path_pub.publish(self._path)
+
+    def _clear_trajectory(self) -> None:
+        self._last_pose = None
+        self._path.poses = []
 
     def on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self.pipeline.reset()
-        self._last_pose = None
+        self._clear_trajectory()
         response.success, response.message = True, "odometry and map reset"
         self.get_logger().info("reset by service call")
         return response

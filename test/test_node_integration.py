@@ -35,7 +35,8 @@ def test_replayed_vod_bag_matches_offline_cli(vod_bag, tmp_path, ros_probe):
 
     odoms = ros_probe.record(Odometry, "/odom")
     maps = ros_probe.record(PointCloud2, "/map")
-    node = _node(tmp_path)
+    # replay is lossless only into a reliable subscription; the default (sensor_data, best effort) may drop
+    node = _node(tmp_path, "input.qos:=reliable")
     code = None
     try:
         assert ros_probe.spin_until(lambda: ros_probe.node.count_publishers("/odom") > 0, 20), "node not up"

@@ -32,13 +32,13 @@ class PreprocessConfig:
 class RegistrationConfig:
     """Scan-to-local-map registration by distance-weighted Kabsch iterations (the paper's teacher, Eq. 12-13)."""
 
-    max_iterations: int = 40
-    convergence_m: float = 1e-3
+    max_iterations: int = 10
+    convergence_m: float = 0.01
     initial_threshold_m: float = 2.0
     min_threshold_m: float = 0.3
     max_threshold_m: float = 3.0
     min_motion_m: float = 0.1
-    local_map_scans: int = 60
+    local_map_scans: int = 80
     min_correspondences: int = 8
 
     def validate(self) -> None:

@@ -119,7 +119,7 @@ class RadarOdometry:
 
         reg_cfg = cfg.registration
         result = register_points(
-            xyz, self.local_map.points, self.local_map.tree, T_pred, self.threshold.value(),
+            xyz, self.local_map, T_pred, self.threshold.value(),
             max_iterations=reg_cfg.max_iterations, convergence_m=reg_cfg.convergence_m,
             min_correspondences=reg_cfg.min_correspondences,
         )
@@ -132,7 +132,7 @@ class RadarOdometry:
         message = ""
         if ego is not None and ego.valid and dt > 0:
             T, message = self._fuse_doppler(T, result.covariance[:3, :3], ego, dt)
-        self.threshold.update(deviation(T_pred, T), cfg.preprocess.max_range_m)
+        self.threshold.update(deviation(T_pred, T), float(np.median(np.linalg.norm(xyz, axis=1))))
         self.local_map.add(transform_points(T, xyz))
         self.covariance = self.covariance + result.covariance
         return self._commit(OdometryStep(T_odom_radar=T, status="registered", message=message,

@@ -9,12 +9,13 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from super4dr_core.geometry import invert, rotation_angle_rad, skew, transform_points, weighted_kabsch
 from super4dr_core.odometry.config import PreprocessConfig, RegistrationConfig
+from super4dr_core.odometry.nn_grid import VoxelGrid, build_grid, query_grid
 
 
 def preprocess_mask(xyz: np.ndarray, config: PreprocessConfig) -> np.ndarray:
@@ -42,42 +43,62 @@ class RegistrationResult:
 
 def register_points(
     source: np.ndarray,
-    target: np.ndarray,
-    tree: cKDTree,
+    local_map: LocalMap,
     T_init: np.ndarray,
     threshold_m: float,
     *,
-    max_iterations: int = 40,
-    convergence_m: float = 1e-4,
+    max_iterations: int = 10,
+    convergence_m: float = 0.01,
     min_correspondences: int = 8,
+    backend: Literal["numba", "python"] = "numba",
 ) -> RegistrationResult:
-    """Align source (N, 3) to target (M, 3) (whose KD-tree is `tree`) starting at T_init (4, 4)."""
+    """Align source (N, 3) to the local map starting at T_init (4, 4).
+
+    Iterations: nearest neighbours within threshold_m, weights (threshold - d) / threshold, weighted Kabsch; until
+    the step is below convergence_m (rotation counted at threshold_m). `backend="python"` is the reference loop,
+    `"numba"` the same loop compiled (the tests hold them equal).
+    """
+    source = np.ascontiguousarray(source, dtype=np.float64)
+    if backend == "numba":
+        from super4dr_core.odometry import _kernels
+
+        grid = local_map.grid(threshold_m)
+        T, n_corr, it, rmse, ok = _kernels.icp(source, grid.points, grid.cell_start, grid.origin, grid.cell_m,
+                                              grid.dims, T_init, float(threshold_m), int(max_iterations),
+                                              float(convergence_m), int(min_correspondences))
+        if not ok:
+            return RegistrationResult(T, int(n_corr), int(it), np.inf, np.eye(6), False)
+    else:
+        T, n_corr, it, rmse, ok = _register_python(source, local_map, T_init, threshold_m, max_iterations,
+                                                   convergence_m, min_correspondences)
+        if not ok:
+            return RegistrationResult(T, n_corr, it, np.inf, np.eye(6), False)
+    moved = transform_points(T, source)
+    d, nearest = local_map.query(moved, threshold_m)
+    valid = np.isfinite(d)
+    cov = _covariance(moved[valid], nearest[valid], (threshold_m - d[valid]) / threshold_m)
+    return RegistrationResult(T, int(np.count_nonzero(valid)), int(it), float(rmse), cov,
+                              bool(np.count_nonzero(valid) >= min_correspondences))
+
+
+def _register_python(source, local_map, T_init, threshold_m, max_iterations, convergence_m, min_correspondences):
     T = T_init.copy()
     it, n_corr, rmse = 0, 0, np.inf
     for it in range(1, max_iterations + 1):
         moved = transform_points(T, source)
-        d, idx = tree.query(moved, k=1, distance_upper_bound=threshold_m)
+        d, nearest = local_map.query(moved, threshold_m)
         valid = np.isfinite(d)
         n_corr = int(np.count_nonzero(valid))
         if n_corr < min_correspondences:
-            return RegistrationResult(T, n_corr, it, np.inf, np.eye(6), False)
+            return T, n_corr, it, np.inf, False
         w = (threshold_m - d[valid]) / threshold_m  # Eq. 12 with d_max = threshold
-        try:
-            dT = weighted_kabsch(moved[valid], target[idx[valid]], w)
-        except ValueError:
-            return RegistrationResult(T, n_corr, it, np.inf, np.eye(6), False)
+        dT = weighted_kabsch(moved[valid], nearest[valid], w)
         T = dT @ T
-        rmse = float(np.sqrt(np.average(d[valid] ** 2, weights=w + 1e-12)))
+        rmse = float(np.sqrt(np.average(d[valid] ** 2, weights=w)))
         step = np.linalg.norm(dT[:3, 3]) + rotation_angle_rad(dT[:3, :3]) * threshold_m
         if step < convergence_m:
             break
-    moved = transform_points(T, source)
-    d, idx = tree.query(moved, k=1, distance_upper_bound=threshold_m)
-    valid = np.isfinite(d)
-    cov = _covariance(moved[valid], target[idx[valid]] if n_corr else moved[valid],
-                      (threshold_m - d[valid]) / threshold_m)
-    return RegistrationResult(T, int(np.count_nonzero(valid)), it, rmse, cov, bool(np.count_nonzero(valid)
-                                                                                 >= min_correspondences))
+    return T, n_corr, it, rmse, True
 
 
 def _covariance(moved: np.ndarray, target: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -122,23 +143,26 @@ class AdaptiveThreshold:
 
 
 class LocalMap:
-    """The last K registered scans in the odom frame, with a KD-tree rebuilt on change."""
+    """The last `max_scans` registered scans in the odom frame, searchable by fixed-radius nearest neighbour.
+
+    The voxel grid over them is rebuilt lazily after each added scan (O(points), well under a millisecond).
+    """
 
     def __init__(self, max_scans: int) -> None:
         self.scans: deque[np.ndarray] = deque(maxlen=max_scans)
         self._points: np.ndarray | None = None
-        self._tree: cKDTree | None = None
+        self._grid: VoxelGrid | None = None
 
     def __len__(self) -> int:
         return len(self.scans)
 
     def clear(self) -> None:
         self.scans.clear()
-        self._points, self._tree = None, None
+        self._points, self._grid = None, None
 
     def add(self, points_odom: np.ndarray) -> None:
         self.scans.append(np.asarray(points_odom, dtype=np.float64))
-        self._points, self._tree = None, None
+        self._points, self._grid = None, None
 
     @property
     def points(self) -> np.ndarray:
@@ -146,11 +170,16 @@ class LocalMap:
             self._points = np.concatenate(list(self.scans)) if self.scans else np.zeros((0, 3))
         return self._points
 
-    @property
-    def tree(self) -> cKDTree:
-        if self._tree is None:
-            self._tree = cKDTree(self.points, balanced_tree=False, compact_nodes=False)
-        return self._tree
+    def grid(self, radius_m: float) -> VoxelGrid:
+        """The voxel grid over the window, usable for searches up to radius_m."""
+        if self._grid is None or self._grid.cell_m < radius_m:
+            self._grid = build_grid(self.points, radius_m)
+        return self._grid
+
+    def query(self, points: np.ndarray, max_distance_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """Distance (N,) to the nearest map point (inf beyond max_distance_m) and that point (N, 3)."""
+        d, idx = query_grid(self.grid(max_distance_m), points, max_distance_m)
+        return d, self.points[np.maximum(idx, 0)]
 
 
 def deviation(T_pred: np.ndarray, T_est: np.ndarray) -> np.ndarray:

@@ -1,0 +1,163 @@
+"""numba kernels of the odometry, compiled on first call and cached on disk (import this module lazily).
+
+Each has a plain numpy/scipy reference elsewhere that the tests compare it with: `grid_query` with
+nn_grid.query_reference (cKDTree), `icp` with geometric.register_points(..., backend="python").
+"""
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def bounds(points):
+    """Per-axis min and max of (M, 3) points in one pass."""
+    lo = points[0].copy()
+    hi = points[0].copy()
+    for i in range(1, points.shape[0]):
+        for r in range(3):
+            v = points[i, r]
+            if v < lo[r]:
+                lo[r] = v
+            elif v > hi[r]:
+                hi[r] = v
+    return lo, hi
+
+
+@njit(cache=True)
+def grid_build(points, origin, cell, dims):
+    n = points.shape[0]
+    ncell = dims[0] * dims[1] * dims[2]
+    keys = np.empty(n, np.int64)
+    start = np.zeros(ncell + 1, np.int64)
+    for i in range(n):
+        ix = min(int((points[i, 0] - origin[0]) / cell), dims[0] - 1)
+        iy = min(int((points[i, 1] - origin[1]) / cell), dims[1] - 1)
+        iz = min(int((points[i, 2] - origin[2]) / cell), dims[2] - 1)
+        k = (ix * dims[1] + iy) * dims[2] + iz
+        keys[i] = k
+        start[k + 1] += 1
+    for c in range(ncell):
+        start[c + 1] += start[c]
+    fill = start[:-1].copy()
+    order = np.empty(n, np.int64)
+    sorted_pts = np.empty((n, 3))
+    for i in range(n):
+        slot = fill[keys[i]]
+        order[slot] = i
+        sorted_pts[slot] = points[i]
+        fill[keys[i]] += 1
+    return start, order, sorted_pts
+
+@njit(cache=True)
+def grid_query(sorted_pts, start, origin, cell, dims, q, radius):
+    n = q.shape[0]
+    dist = np.full(n, np.inf)
+    idx = np.full(n, -1, np.int64)
+    r2 = radius * radius
+    for i in range(n):
+        cx = int(np.floor((q[i, 0] - origin[0]) / cell))
+        cy = int(np.floor((q[i, 1] - origin[1]) / cell))
+        cz = int(np.floor((q[i, 2] - origin[2]) / cell))
+        best = r2
+        best_j = -1
+        # the query's own cell first: its neighbour usually bounds `best` so that most other cells are skipped
+        for pass_ in range(2):
+            for x in range(max(cx - 1, 0), min(cx + 2, dims[0])):
+                gx = max(origin[0] + x * cell - q[i, 0], 0.0, q[i, 0] - origin[0] - (x + 1) * cell)
+                for y in range(max(cy - 1, 0), min(cy + 2, dims[1])):
+                    gy = max(origin[1] + y * cell - q[i, 1], 0.0, q[i, 1] - origin[1] - (y + 1) * cell)
+                    for z in range(max(cz - 1, 0), min(cz + 2, dims[2])):
+                        own = x == cx and y == cy and z == cz
+                        if own != (pass_ == 0):
+                            continue
+                        gz = max(origin[2] + z * cell - q[i, 2], 0.0, q[i, 2] - origin[2] - (z + 1) * cell)
+                        if gx * gx + gy * gy + gz * gz >= best:
+                            continue  # no point of this cell can be nearer than the best so far
+                        k = (x * dims[1] + y) * dims[2] + z
+                        for j in range(start[k], start[k + 1]):
+                            dx = sorted_pts[j, 0] - q[i, 0]
+                            dy = sorted_pts[j, 1] - q[i, 1]
+                            dz = sorted_pts[j, 2] - q[i, 2]
+                            d2 = dx * dx + dy * dy + dz * dz
+                            if d2 < best:
+                                best = d2
+                                best_j = j
+        if best_j >= 0:
+            dist[i] = np.sqrt(best)
+            idx[i] = best_j
+    return dist, idx
+
+
+
+@njit(cache=True)
+def _kabsch(src, dst, w, n):
+    """Weighted Kabsch on the first n rows: R (3, 3), t (3,)."""
+    wsum = 0.0
+    mu_s = np.zeros(3)
+    mu_d = np.zeros(3)
+    for i in range(n):
+        wsum += w[i]
+        mu_s += w[i] * src[i]
+        mu_d += w[i] * dst[i]
+    mu_s /= wsum
+    mu_d /= wsum
+    H = np.zeros((3, 3))
+    for i in range(n):
+        a = src[i] - mu_s
+        b = dst[i] - mu_d
+        for r in range(3):
+            for c in range(3):
+                H[r, c] += w[i] * a[r] * b[c]
+    U, _, Vt = np.linalg.svd(H)
+    D = np.eye(3)
+    if np.linalg.det(Vt.T @ U.T) < 0:
+        D[2, 2] = -1.0
+    R = Vt.T @ D @ U.T
+    return R, mu_d - R @ mu_s
+
+
+@njit(cache=True)
+def icp(source, sorted_pts, start, origin, cell, dims, T_init, threshold, max_iterations, convergence,
+        min_correspondences):
+    """Distance-weighted point-to-point ICP on the grid (the loop of geometric.register_points).
+
+    Returns (T (4, 4), correspondences, iterations, weighted rmse, ok).
+    """
+    T = T_init.copy()
+    n = source.shape[0]
+    moved = np.empty((n, 3))
+    src = np.empty((n, 3))
+    dst = np.empty((n, 3))
+    w = np.empty(n)
+    rmse = np.inf
+    count = 0
+    it = 0
+    for it in range(1, max_iterations + 1):
+        for i in range(n):
+            for r in range(3):
+                moved[i, r] = T[r, 0] * source[i, 0] + T[r, 1] * source[i, 1] + T[r, 2] * source[i, 2] + T[r, 3]
+        d, j = grid_query(sorted_pts, start, origin, cell, dims, moved, threshold)
+        count = 0
+        se = 0.0
+        wsum = 0.0
+        for i in range(n):
+            if j[i] >= 0:
+                src[count] = moved[i]
+                dst[count] = sorted_pts[j[i]]
+                w[count] = (threshold - d[i]) / threshold  # paper Eq. 12 with d_max = threshold
+                se += w[count] * d[i] * d[i]
+                wsum += w[count]
+                count += 1
+        if count < min_correspondences or wsum <= 0.0:
+            return T, count, it, np.inf, False
+        R, t = _kabsch(src, dst, w, count)
+        dT = np.eye(4)
+        dT[:3, :3] = R
+        dT[:3, 3] = t
+        T = dT @ T
+        rmse = np.sqrt(se / wsum)
+        sin = 0.5 * np.sqrt((R[2, 1] - R[1, 2]) ** 2 + (R[0, 2] - R[2, 0]) ** 2 + (R[1, 0] - R[0, 1]) ** 2)
+        angle = np.arctan2(sin, (R[0, 0] + R[1, 1] + R[2, 2] - 1.0) / 2.0)
+        if np.sqrt(t[0] ** 2 + t[1] ** 2 + t[2] ** 2) + angle * threshold < convergence:
+            break
+    return T, count, it, rmse, True

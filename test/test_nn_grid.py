@@ -1,0 +1,53 @@
+"""The numba voxel-grid nearest neighbour against scipy's cKDTree (the reference)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from super4dr_core.odometry.nn_grid import build_grid, query_grid, query_reference
+
+
+@settings(max_examples=40, deadline=None)
+@given(m=st.integers(1, 3000), n=st.integers(1, 300), radius=st.floats(0.05, 5.0), spread=st.floats(0.5, 200.0),
+       flat=st.booleans(), seed=st.integers(0, 2**31 - 1))
+def test_grid_equals_kdtree(m, n, radius, spread, flat, seed):
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(-spread, spread, (m, 3))
+    if flat:
+        pts[:, 2] *= 0.01  # radar maps are thin in z
+    queries = np.vstack([pts[rng.integers(0, m, n)] + rng.normal(scale=radius, size=(n, 3)),
+                         rng.uniform(-2 * spread, 2 * spread, (n, 3))])  # some far outside the map
+    d_ref, i_ref = query_reference(pts, queries, radius)
+    d, i = query_grid(build_grid(pts, radius), queries, radius)
+    found = np.isfinite(d_ref)
+    np.testing.assert_array_equal(np.isfinite(d), found)
+    np.testing.assert_allclose(d[found], d_ref[found], rtol=1e-12)
+    # same point, or an equally near one (ties)
+    np.testing.assert_allclose(np.linalg.norm(pts[i[found]] - queries[found], axis=1), d_ref[found], rtol=1e-12)
+    assert np.all(i[~found] == -1)
+
+
+def test_larger_cells_than_radius_and_errors():
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-10, 10, (500, 3))
+    grid = build_grid(pts, 2.0)
+    d_ref, _ = query_reference(pts, pts + 0.3, 0.5)
+    d, _ = query_grid(grid, pts + 0.3, 0.5)  # a smaller radius on a coarser grid stays exact
+    np.testing.assert_allclose(d, d_ref)
+    with pytest.raises(ValueError, match="exceeds the grid cell"):
+        query_grid(grid, pts, grid.cell_m * 2)
+    empty = build_grid(np.zeros((0, 3)), 1.0)
+    d, i = query_grid(empty, pts[:3], 1.0)
+    assert np.all(np.isinf(d)) and np.all(i == -1)
+
+
+def test_memory_is_bounded_for_sparse_wide_maps():
+    for pts in (np.array([[0.0, 0, 0], [5000.0, 5000, 50]]),
+                np.random.default_rng(1).uniform(-3000, 3000, (1000, 3))):
+        grid = build_grid(pts, 0.1)
+        assert len(grid.cell_start) - 1 <= 4 * len(pts) + 8
+        d, _ = query_grid(grid, pts + 0.05, 0.1)
+        assert np.all(d < 0.1)
