@@ -51,3 +51,32 @@ def test_memory_is_bounded_for_sparse_wide_maps():
         assert len(grid.cell_start) - 1 <= 4 * len(pts) + 8
         d, _ = query_grid(grid, pts + 0.05, 0.1)
         assert np.all(d < 0.1)
+
+
+def test_numba_icp_equals_the_python_loop():
+    from scipy.spatial.transform import Rotation
+
+    from super4dr_core.geometry import make_pose, transform_points
+    from super4dr_core.odometry.geometric import LocalMap, register_points
+    from super4dr_core.sim import simple_world
+
+    scans, truth = simple_world.scans(12, seed=2)
+    local_map = LocalMap(20)
+    for scan, T in zip(scans[:10], truth[:10]):
+        local_map.add(transform_points(T, scan.xyz.astype(np.float64)))
+    source = scans[11].xyz.astype(np.float64)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        T0 = truth[11] @ make_pose(Rotation.from_rotvec(rng.normal(scale=0.02, size=3)).as_matrix(),
+                                   rng.normal(scale=0.3, size=3))
+        for threshold in (0.5, 1.5):
+            fast = register_points(source, local_map, T0, threshold, max_iterations=15, backend="numba")
+            ref = register_points(source, local_map, T0, threshold, max_iterations=15, backend="python")
+            assert fast.ok and ref.ok and fast.iterations == ref.iterations
+            np.testing.assert_allclose(fast.T, ref.T, atol=1e-9)
+            assert fast.correspondences == ref.correspondences
+            assert fast.rmse_m == pytest.approx(ref.rmse_m, rel=1e-9)
+            np.testing.assert_allclose(fast.covariance, ref.covariance, rtol=1e-9, atol=1e-15)
+    # far from the map: both report failure
+    far = register_points(source + 1000.0, local_map, np.eye(4), 0.5, backend="numba")
+    assert not far.ok and not register_points(source + 1000.0, local_map, np.eye(4), 0.5, backend="python").ok
