@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from super4dr_core.errors import BagError
-from super4dr_core.io.bags import BagReader
+from super4dr_core.io.bags import BagReader, ros1_to_ros2
 
 
 @dataclass
@@ -52,10 +52,8 @@ def replay(bag_path: str | Path, options: ReplayOptions, *, log: Callable[[str],
             if not pubs:
                 raise BagError("replay: nothing to publish")
             _wait_for_subscribers(pubs, options, log)
-            ros1 = bag.is_ros1
-            typestore = bag.reader.typestore
             while True:
-                published += _play_once(bag, list(pubs), pubs, options, ros1, typestore)
+                published += _play_once(bag, list(pubs), pubs, options)
                 if not options.loop:
                     break
         for pub in pubs.values():
@@ -76,12 +74,16 @@ def _wait_for_subscribers(pubs: dict[str, Any], options: ReplayOptions, log: Cal
     log(f"replay: no subscriber after {options.wait_subscribers_s:.1f} s; publishing anyway")
 
 
-def _play_once(bag: BagReader, topics: list[str], pubs: dict[str, Any], options: ReplayOptions, ros1: bool,
-               typestore: Any) -> int:
+def _play_once(bag: BagReader, topics: list[str], pubs: dict[str, Any], options: ReplayOptions) -> int:
     start_ns = bag.reader.start_time + int(options.start_s * 1e9)
     stop_ns = None
     if options.duration_s is not None:
         stop_ns = start_ns + int(options.duration_s * 1e9)
+    ros2_types = None  # set for ROS 1 bags, whose messages are converted
+    if bag.is_ros1:
+        from rosbags.typesys import Stores, get_typestore
+
+        ros2_types = get_typestore(Stores.ROS2_JAZZY)
     t0_wall = time.monotonic()
     count = 0
     conns = [c for c in bag.reader.connections if c.topic in topics]
@@ -90,7 +92,9 @@ def _play_once(bag: BagReader, topics: list[str], pubs: dict[str, Any], options:
         delay = target - time.monotonic()
         if delay > 0:
             time.sleep(delay)
-        data = typestore.ros1_to_cdr(raw, conn.msgtype) if ros1 else raw
-        pubs[conn.topic].publish(bytes(data))  # serialized CDR: no decode/encode round trip
+        if ros2_types is not None:
+            msg = ros1_to_ros2(bag.reader.deserialize(raw, conn.msgtype), ros2_types)
+            raw = ros2_types.serialize_cdr(msg, conn.msgtype)
+        pubs[conn.topic].publish(bytes(raw))  # serialized CDR: no decode/encode round trip
         count += 1
     return count

@@ -127,3 +127,27 @@ def test_bad_parameters_exit_with_a_clear_message(tmp_path):
     assert code == 2 and "min_range_m < max_range_m" in log and "Traceback" not in log
     with pytest.raises(TrajectoryFormatError):
         read_tum(tmp_path / "saved" / "trajectory.tum")
+
+
+def test_replay_window_and_ros1_conversion(tmp_path, ros_probe):
+    """--start/--duration select a window of the recording; ROS 1 PointCloud messages arrive as ROS 2 messages."""
+    from sensor_msgs.msg import PointCloud
+
+    path = tmp_path / "ntu.bag"
+    with BagWriter(path, storage="ros1") as w:
+        T = w.typestore.types
+        for k in range(20):  # 10 Hz for 2 s
+            hdr = T["std_msgs/msg/Header"](seq=k, stamp=T["builtin_interfaces/msg/Time"](sec=100, nanosec=k * 10**8),
+                                           frame_id="radar")
+            pts = [T["geometry_msgs/msg/Point32"](x=float(k), y=1.0, z=0.0)]
+            chans = [T["sensor_msgs/msg/ChannelFloat32"](name="Doppler", values=np.array([0.5], np.float32))]
+            w.write("/radar", T["sensor_msgs/msg/PointCloud"](header=hdr, points=pts, channels=chans),
+                    100 * 10**9 + k * 10**8)
+    got = ros_probe.record(PointCloud, "/radar")
+    replay = start([exe("super4dr"), "replay", str(path), "--start", "0.5", "--duration", "1.0", "--rate", "2"],
+                   tmp_path / "replay.log")
+    ros_probe.spin_until(lambda: replay.poll() is not None, 30)
+    ros_probe.spin_until(lambda: len(got) >= 10, 5)
+    assert replay.returncode == 0, (tmp_path / "replay.log").read_text()
+    assert [round(m.points[0].x) for m in got] == list(range(5, 15))  # t in [0.5, 1.5) s
+    assert got[0].channels[0].name == "Doppler" and got[0].header.frame_id == "radar"

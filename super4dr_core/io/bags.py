@@ -147,6 +147,27 @@ class BagReader:
         return int(self.reader.topics[topic].msgcount)
 
 
+def ros1_to_ros2(msg: Any, typestore2: Any) -> Any:
+    """A ROS 2 message (rosbags dataclass of `typestore2`) from a deserialized ROS 1 one, field by field.
+
+    Fields the ROS 2 type lacks (Header.seq) are dropped; nested messages and lists of them are converted too.
+    """
+    import dataclasses
+
+    cls = typestore2.types[msg.__msgtype__]
+    values = {}
+    for f in dataclasses.fields(cls):
+        if f.name == "__msgtype__":
+            continue
+        v = getattr(msg, f.name)
+        if hasattr(v, "__msgtype__"):
+            v = ros1_to_ros2(v, typestore2)
+        elif isinstance(v, list) and v and hasattr(v[0], "__msgtype__"):
+            v = [ros1_to_ros2(x, typestore2) for x in v]
+        values[f.name] = v
+    return cls(**values)
+
+
 class BagWriter:
     """Write messages to a rosbag2 (MCAP or sqlite3) or ROS 1 bag; messages are rosbags dataclasses.
 
