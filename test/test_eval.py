@@ -15,7 +15,7 @@ from super4dr_core.types import Trajectory
 
 
 def _gt(n=400, yaw_rate=0.1):
-    poses = np.asarray(synthetic.trajectory(n, speed=8.0, yaw_rate=yaw_rate))
+    poses = np.asarray(synthetic.trajectory(n, speed=8.0, yaw_rate=yaw_rate, period_s=None))
     return Trajectory(np.arange(n) * 100_000_000, poses)
 
 

@@ -70,8 +70,11 @@ class RadarOdometry:
 
     def _fuse_doppler(self, T: np.ndarray, cov_reg_odom: np.ndarray, ego: EgoVelocity, dt: float
                       ) -> tuple[np.ndarray, str]:
-        """Fuse the registered translation with the Doppler one (v dt), each weighted by its covariance.
+        """Fuse the horizontal translation of the step with the Doppler one (v dt), each weighted by its covariance.
 
+        Only x and y (previous radar frame) are fused: a radar's narrow elevation leaves Doppler v_z weak, and a
+        vertical change after registration would tilt the scan against the rotation solved with it (measured on
+        the simulated street: fusing x, y halves t_rel, fusing x, y, z makes it worse than no Doppler).
         A registration that disagrees beyond `max_prior_deviation_m` is taken as failed: Doppler alone then.
         """
         last = self.last_pose
@@ -82,9 +85,12 @@ class RadarOdometry:
         if np.linalg.norm(t_reg[:2] - t_dop[:2]) > self.config.doppler.max_prior_deviation_m:
             out[:3, 3] = last[:3, 3] + R_prev @ t_dop
             return out, "registration disagreed with the Doppler velocity: translation from Doppler"
-        info_reg = np.linalg.inv(R_prev.T @ cov_reg_odom @ R_prev + 1e-9 * np.eye(3))
-        info_dop = np.linalg.inv(ego.covariance * dt * dt + 1e-9 * np.eye(3))
-        t = np.linalg.solve(info_reg + info_dop, info_reg @ t_reg + info_dop @ t_dop)
+        cov_reg = (R_prev.T @ cov_reg_odom @ R_prev)[:2, :2]
+        cov_dop = ego.covariance[:2, :2] * dt * dt
+        info_reg = np.linalg.inv(cov_reg + 1e-9 * np.eye(2))
+        info_dop = np.linalg.inv(cov_dop + 1e-9 * np.eye(2))
+        t = t_reg.copy()
+        t[:2] = np.linalg.solve(info_reg + info_dop, info_reg @ t_reg[:2] + info_dop @ t_dop[:2])
         out[:3, 3] = last[:3, 3] + R_prev @ t
         return out, ""
 

@@ -18,10 +18,10 @@ def world_points(rng: np.random.Generator, n: int = 60000) -> np.ndarray:
     """Building facades along a street, poles and parked boxes: points on surfaces, z in [-1.5, 4]."""
     parts = []
     for side in (-1, 1):  # facades at y = +-12 m with depth steps
-        x = rng.uniform(-20, 220, n // 3)
+        x = rng.uniform(-20, 320, n // 3)
         y = side * (12 + 2 * np.floor(np.mod(x, 40) / 20))
         parts.append(np.stack([x, y, rng.uniform(-1.5, 4, x.size)], 1))
-    poles = rng.uniform(-20, 220, 60)
+    poles = rng.uniform(-20, 320, 80)
     for i, px in enumerate(poles):
         py = (-1) ** i * rng.uniform(4, 9)
         a = rng.uniform(0, 2 * np.pi, 150)
@@ -29,12 +29,15 @@ def world_points(rng: np.random.Generator, n: int = 60000) -> np.ndarray:
     return np.concatenate(parts)
 
 
-def trajectory(n: int, dt: float = 0.1, speed: float = 8.0, yaw_rate: float = 0.05) -> list[np.ndarray]:
+def trajectory(n: int, dt: float = 0.1, speed: float = 8.0, yaw_rate: float = 0.05, *,
+               period_s: float | None = 20.0) -> list[np.ndarray]:
+    """Poses T_world_radar along the street: constant speed, yaw rate yaw_rate * cos(2 pi t / period_s), so the
+    heading swings by +-yaw_rate * period_s / (2 pi) and the path stays in the street (period_s None: constant)."""
     poses, T = [], np.eye(4)
-    for _ in range(n):
+    for k in range(n):
         poses.append(T.copy())
-        step = make_pose(Rotation.from_euler("z", yaw_rate * dt).as_matrix(), [speed * dt, 0, 0])
-        T = T @ step
+        rate = yaw_rate if period_s is None else yaw_rate * np.cos(2 * np.pi * k * dt / period_s)
+        T = T @ make_pose(Rotation.from_euler("z", rate * dt).as_matrix(), [speed * dt, 0, 0])
     return poses
 
 
