@@ -16,7 +16,8 @@ super4dr_odometry:
       min_threshold_m: 0.3
       max_threshold_m: 3.0
       min_motion_m: 0.1
-      local_map_scans: 80         # the local map: the last N registered scans
+      threshold_sigmas: 2.0       # threshold = this x RMS motion-model deviation (leave-one-out choice on VoD)
+      local_map_scans: 150        # the local map: the last N registered scans
       min_correspondences: 8
     doppler:                      # used only when clouds carry radial velocity
       enabled: true

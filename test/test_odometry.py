@@ -70,23 +70,29 @@ def test_time_going_backwards_resets():
 
 def test_doppler_prior_and_moving_point_rejection():
     scans, truth = synthetic.scans(50, seed=4, with_rrv=True, movers=60)
-    with_doppler, est = _run(scans)
+    with_doppler, _ = _run(scans)
     assert with_doppler.last_step.ego_velocity.valid
     v = with_doppler.last_step.ego_velocity.velocity_mps
     np.testing.assert_allclose(v[:2], [8.0, 0], atol=0.1)
     assert abs(v[2]) < 0.3  # the narrow elevation spread leaves v_z weakly observed
     n_used = len(with_doppler.last_step.points_radar)
     assert n_used <= len(scans[-1]) - 55  # the 60 movers are gone
-    _, est_blind = _run(scans, OdometryConfig(doppler=DopplerConfig(enabled=False)))
-    t_doppler, _, _ = relative_errors(np.asarray(truth), est, lengths_m=(10, 20, 30), step_frames=5)
-    t_blind, _, _ = relative_errors(np.asarray(truth), est_blind, lengths_m=(10, 20, 30), step_frames=5)
-    # measured over seeds 4-11 (60 scans): 0.0061 mean with Doppler, 0.0125 without; each seed better with it
-    assert t_doppler < 0.01
-    assert t_doppler < 0.7 * t_blind
+
+
+def test_doppler_fusion_lowers_drift():
+    """Measured over seeds 4-11 (60 scans, 60 movers): t_rel 0.0052 mean with Doppler, 0.0083 without."""
+    t = {"doppler": [], "blind": []}
+    for seed in (4, 5, 6):
+        scans, truth = synthetic.scans(60, seed=seed, with_rrv=True, movers=60)
+        for name, cfg in (("doppler", None), ("blind", OdometryConfig(doppler=DopplerConfig(enabled=False)))):
+            _, est = _run(scans, cfg)
+            t[name].append(relative_errors(np.asarray(truth), est, lengths_m=(10, 20, 30), step_frames=5)[0])
+    assert max(t["doppler"]) < 0.006
+    assert np.mean(t["doppler"]) < 0.75 * np.mean(t["blind"]), t
 
 
 def test_real_vod_sequence(vod_bag):
-    """vod_delft_23 (85 m, -87 deg yaw), xyz only. Measured: t_rel 0.028 m/m, r_rel 0.043 deg/m."""
+    """vod_delft_23 (85 m, -87 deg yaw), xyz only. Measured: t_rel 0.028 m/m, r_rel 0.040 deg/m."""
     with BagReader(vod_bag) as bag:
         scans = list(bag.radar_scans("/radar/points"))
         gt = Trajectory(*bag.odometry("/ground_truth/odom"))

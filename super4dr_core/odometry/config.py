@@ -38,12 +38,15 @@ class RegistrationConfig:
     min_threshold_m: float = 0.3
     max_threshold_m: float = 3.0
     min_motion_m: float = 0.1
-    local_map_scans: int = 80
+    threshold_sigmas: float = 2.0
+    local_map_scans: int = 150
     min_correspondences: int = 8
 
     def validate(self) -> None:
         if self.max_iterations < 1 or self.local_map_scans < 1:
             raise ConfigError("registration: max_iterations and local_map_scans must be >= 1")
+        if self.threshold_sigmas <= 0:
+            raise ConfigError("registration: threshold_sigmas must be positive")
         if not 0 < self.min_threshold_m <= self.initial_threshold_m <= self.max_threshold_m:
             raise ConfigError("registration: need 0 < min_threshold_m <= initial_threshold_m <= max_threshold_m")
 

@@ -121,7 +121,8 @@ def _covariance(moved: np.ndarray, target: np.ndarray, w: np.ndarray) -> np.ndar
 
 
 class AdaptiveThreshold:
-    """Correspondence threshold from the observed deviation of the motion model (KISS-ICP's idea)."""
+    """Correspondence threshold: threshold_sigmas x the RMS deviation of the motion model from the registered
+    poses (KISS-ICP's idea), the rotation part counted at the scan's median range."""
 
     def __init__(self, config: RegistrationConfig) -> None:
         self.cfg = config
@@ -132,7 +133,7 @@ class AdaptiveThreshold:
         if self.samples == 0:
             return self.cfg.initial_threshold_m
         sigma = np.sqrt(self.sse / self.samples)
-        return float(np.clip(3.0 * sigma, self.cfg.min_threshold_m, self.cfg.max_threshold_m))
+        return float(np.clip(self.cfg.threshold_sigmas * sigma, self.cfg.min_threshold_m, self.cfg.max_threshold_m))
 
     def update(self, T_deviation: np.ndarray, max_range_m: float) -> None:
         theta = rotation_angle_rad(T_deviation[:3, :3])
