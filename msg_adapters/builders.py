@@ -81,7 +81,7 @@ def build_path(
     stamped = [
         factory.make("geometry_msgs/msg/PoseStamped", header=build_header(s, frame_id, factory),
                      pose=build_pose(T, factory))
-        for T, s in zip(poses, stamps_ns)
+        for T, s in zip(poses, stamps_ns, strict=True)
     ]
     last = int(stamps_ns[-1]) if len(stamps_ns) else 0
     return factory.make("nav_msgs/msg/Path", header=build_header(last, frame_id, factory), poses=stamped)

@@ -38,3 +38,13 @@ def vod_bag() -> Path:
 @pytest.fixture
 def vod_example() -> Path:
     return require(VOD_EXAMPLE)
+
+
+@pytest.fixture
+def ros_probe():
+    """An rclpy node in the test process (own context) to record topics and call services."""
+    from super4dr_ros.probe import RosProbe
+
+    probe = RosProbe("super4dr_test_probe")
+    yield probe
+    probe.close()

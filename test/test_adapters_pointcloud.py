@@ -147,7 +147,7 @@ def test_real_vod_frames_with_seven_fields(vod_example):
     names = ["x", "y", "z", "RCS", "v_r", "v_r_compensated", "time"]
     for path in files:
         raw = np.fromfile(path, dtype=np.float32).reshape(-1, 7)
-        for backend, factory in FACTORIES.items():
+        for factory in FACTORIES.values():
             msg = make_cloud(factory, {n: (raw[:, i], 7) for i, n in enumerate(names)})
             scan = pointcloud2_to_scan(msg)
             assert len(scan) == len(raw) and len(scan) in (322, 352, 242)

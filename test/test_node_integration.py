@@ -9,8 +9,6 @@ from super4dr_core.sim import simple_world as synthetic
 from msg_adapters import RosbagsFactory, scan_to_pointcloud2
 from msg_adapters.builders import odometry_to_pose
 from proc_helpers import exe, run, start, stop
-from ros_helpers import ros_probe  # noqa: F401  (fixture)
-from super4dr_core.errors import TrajectoryFormatError
 from super4dr_core.eval.trajectory import evaluate_odometry
 from super4dr_core.geometry import invert
 from super4dr_core.io.bags import BagReader, BagWriter
@@ -125,8 +123,7 @@ def test_bad_parameters_exit_with_a_clear_message(tmp_path):
     code = node.wait(30)
     log = (tmp_path / "node.log").read_text()
     assert code == 2 and "min_range_m < max_range_m" in log and "Traceback" not in log
-    with pytest.raises(TrajectoryFormatError):
-        read_tum(tmp_path / "saved" / "trajectory.tum")
+    assert not (tmp_path / "saved").exists()
 
 
 def test_replay_window_and_ros1_conversion(tmp_path, ros_probe):

@@ -13,7 +13,7 @@ from typing import Literal
 
 import numpy as np
 
-from super4dr_core.geometry import invert, rotation_angle_rad, skew, transform_points, weighted_kabsch
+from super4dr_core.geometry import invert, rotation_angle_rad, transform_points, weighted_kabsch
 from super4dr_core.odometry.config import PreprocessConfig, RegistrationConfig
 from super4dr_core.odometry.nn_grid import VoxelGrid, build_grid, query_grid
 
