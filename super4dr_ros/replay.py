@@ -4,6 +4,7 @@ subscribers before the first message and for acknowledgements before exiting).""
 from __future__ import annotations
 
 import importlib
+import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,10 +30,13 @@ def _msg_class(msgtype: str) -> type:
     return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
 
 
-def replay(bag_path: str | Path, options: ReplayOptions, *, log: Callable[[str], None] = print) -> int:
+def replay(bag_path: str | Path, options: ReplayOptions, *, log: Callable[[str], None] | None = None) -> int:
     """Publish the bag; returns the number of messages published. Needs rclpy initialised by the caller."""
     import rclpy
+    from rclpy.duration import Duration
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    log = log or logging.getLogger(__name__).info
 
     if options.rate <= 0:
         raise BagError(f"--rate must be positive, got {options.rate}")
@@ -53,11 +57,11 @@ def replay(bag_path: str | Path, options: ReplayOptions, *, log: Callable[[str],
                 raise BagError("replay: nothing to publish")
             _wait_for_subscribers(pubs, options, log)
             while True:
-                published += _play_once(bag, list(pubs), pubs, options)
+                published += _play_once(bag, pubs, options)
                 if not options.loop:
                     break
         for pub in pubs.values():
-            pub.wait_for_all_acked(rclpy.duration.Duration(seconds=10.0))
+            pub.wait_for_all_acked(Duration(seconds=10.0))
     finally:
         node.destroy_node()
     return published
@@ -74,7 +78,7 @@ def _wait_for_subscribers(pubs: dict[str, Any], options: ReplayOptions, log: Cal
     log(f"replay: no subscriber after {options.wait_subscribers_s:.1f} s; publishing anyway")
 
 
-def _play_once(bag: BagReader, topics: list[str], pubs: dict[str, Any], options: ReplayOptions) -> int:
+def _play_once(bag: BagReader, pubs: dict[str, Any], options: ReplayOptions) -> int:
     start_ns = bag.reader.start_time + int(options.start_s * 1e9)
     stop_ns = None
     if options.duration_s is not None:
@@ -86,7 +90,7 @@ def _play_once(bag: BagReader, topics: list[str], pubs: dict[str, Any], options:
         ros2_types = get_typestore(Stores.ROS2_JAZZY)
     t0_wall = time.monotonic()
     count = 0
-    conns = [c for c in bag.reader.connections if c.topic in topics]
+    conns = [c for c in bag.reader.connections if c.topic in pubs]
     for conn, t_ns, raw in bag.reader.messages(connections=conns, start=start_ns, stop=stop_ns):
         target = t0_wall + (t_ns - start_ns) * 1e-9 / options.rate
         delay = target - time.monotonic()
