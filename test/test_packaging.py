@@ -55,3 +55,12 @@ def test_package_xml_declares_runtime_dependencies():
     assert '<package format="3">' in xml
     for dep in ("rclpy", "sensor_msgs", "nav_msgs", "geometry_msgs", "std_srvs", "python3-numpy"):
         assert f"<exec_depend>{dep}</exec_depend>" in xml
+
+
+def test_ros2_run_shim_starts_the_node():
+    """`ros2 run super4dr_ros odom_node` executes <prefix>/lib/super4dr_ros/odom_node: it must reach the node
+    (here it stops at once on a bad parameter, with the node's own message)."""
+    shim = PREFIX / "lib" / "super4dr_ros" / "odom_node"
+    r = run([str(shim), "--ros-args", "-p", "registration.local_map_scans:=0"], timeout=60)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert "local_map_scans must be >= 1" in r.stdout + r.stderr
