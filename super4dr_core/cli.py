@@ -13,7 +13,7 @@ from super4dr_core.errors import Super4DRError
 def _cmd_odometry(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from super4dr_core.config import dump_yaml, from_dict, load_yaml
+    from super4dr_core.config import from_dict, load_yaml
     from super4dr_core.eval.trajectory import evaluate_odometry
     from super4dr_core.io.bags import BagReader
     from super4dr_core.pipeline import OdometryPipeline, PipelineConfig
@@ -32,7 +32,6 @@ def _cmd_odometry(args: argparse.Namespace) -> int:
             statuses[step.status] = statuses.get(step.status, 0) + 1
         gt = bag.odometry(args.gt_topic) if args.gt_topic else None
     paths = pipeline.save(out)
-    dump_yaml(config, out / "config.yaml")
     summary = {"scans": len(pipeline.poses), "statuses": statuses, "files": paths}
     if gt is not None:
         metrics = evaluate_odometry(Trajectory(*gt), pipeline.trajectory())

@@ -65,10 +65,6 @@ def rotation_angle_rad(R: np.ndarray) -> float:
     return float(np.arctan2(sin, cos))
 
 
-def skew(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
 def se3_exp(xi: np.ndarray) -> np.ndarray:
     """Pose from a twist (6,) = (translation, rotation vector), first-order translation coupling."""
     T = np.eye(4)

@@ -78,6 +78,9 @@ class OdometryPipeline:
 
     def reset(self) -> None:
         self.odometry.reset()
+        self._clear_outputs()
+
+    def _clear_outputs(self) -> None:
         self.map.clear()
         self.stamps_ns.clear()
         self.poses.clear()
@@ -93,10 +96,8 @@ class OdometryPipeline:
         T_odom_radar = self.odometry.register_scan(scan)
         step = self.odometry.last_step
         assert step is not None
-        if step.time_reset:
-            self.map.clear()
-            self.stamps_ns.clear()
-            self.poses.clear()
+        if step.time_reset:  # the odometry has reset itself
+            self._clear_outputs()
         # odom is the base frame at the first scan: T_odom_base = T_base_radar T_radar0_radar T_radar_base
         T_odom_base = self.T_base_radar @ T_odom_radar @ self.T_radar_base
         self.stamps_ns.append(step.stamp_ns)
@@ -114,17 +115,21 @@ class OdometryPipeline:
                           frame_id=self.config.frames.odom, child_frame_id=self.config.frames.base)
 
     def save(self, out_dir) -> dict[str, str]:
-        """Write trajectory.tum, trajectory_kitti.txt and map.ply into out_dir; returns the paths."""
+        """Write trajectory.tum, trajectory_kitti.txt, map.ply and the effective config.yaml into out_dir; returns
+        the paths."""
         from pathlib import Path
 
+        from super4dr_core.config import dump_yaml
         from super4dr_core.io.trajectory_files import write_kitti, write_tum
         from super4dr_core.mapping.export import write_points_ply
 
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         traj = self.trajectory()
-        paths = {"tum": out / "trajectory.tum", "kitti": out / "trajectory_kitti.txt", "map": out / "map.ply"}
+        paths = {"tum": out / "trajectory.tum", "kitti": out / "trajectory_kitti.txt", "map": out / "map.ply",
+                 "config": out / "config.yaml"}
         write_tum(traj, paths["tum"])
         write_kitti(traj, paths["kitti"])
         write_points_ply(paths["map"], self.map.points())
+        dump_yaml(self.config, paths["config"])
         return {k: str(v) for k, v in paths.items()}

@@ -7,6 +7,9 @@ import sys
 from pathlib import Path
 
 PROFILE_NAME = "fastdds_loopback.xml"
+# Removed: ROS_LOCALHOST_ONLY is superseded, static peers still multicast, Fast DDS 2.14 ignores the other name.
+_UNSET = ("ROS_LOCALHOST_ONLY", "ROS_STATIC_PEERS", "FASTDDS_DEFAULT_PROFILES_FILE")
+_SET = ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE", "ROS_DOMAIN_ID")
 
 
 def profile_path() -> Path:
@@ -23,7 +26,7 @@ def profile_path() -> Path:
 def loopback_env(domain_id: int = 77, base: dict[str, str] | None = None) -> dict[str, str]:
     """A copy of `base` (default os.environ) with DDS discovery limited to this host."""
     env = dict(os.environ if base is None else base)
-    for key in ("ROS_LOCALHOST_ONLY", "ROS_STATIC_PEERS", "FASTDDS_DEFAULT_PROFILES_FILE"):
+    for key in _UNSET:
         env.pop(key, None)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(profile_path())
@@ -34,7 +37,6 @@ def loopback_env(domain_id: int = 77, base: dict[str, str] | None = None) -> dic
 def apply_loopback_env(domain_id: int = 77) -> None:
     """Set the loopback settings in this process (before rclpy.init)."""
     env = loopback_env(domain_id)
-    for key in ("ROS_LOCALHOST_ONLY", "ROS_STATIC_PEERS", "FASTDDS_DEFAULT_PROFILES_FILE"):
+    for key in _UNSET:
         os.environ.pop(key, None)
-    os.environ.update({k: env[k] for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE",
-                                           "ROS_DOMAIN_ID")})
+    os.environ.update({k: env[k] for k in _SET})

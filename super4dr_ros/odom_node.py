@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path as FsPath
 
 import numpy as np
 import rclpy
@@ -16,7 +15,6 @@ from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Trigger
 
 from msg_adapters import build_odometry, pointcloud2_to_scan, xyz_to_pointcloud2
-from super4dr_core.config import dump_yaml
 from super4dr_core.errors import Super4DRError
 from super4dr_core.geometry import invert
 from super4dr_core.odometry.nn_grid import warm_up
@@ -41,7 +39,6 @@ class OdomNode(Node):
         self.pipeline = OdometryPipeline(self.config)
         warm_up()  # JIT kernels ready before the first scan arrives
         self._warned_xyz_only = False
-        self._last_pose: tuple[int, np.ndarray] | None = None
         self._path = Path()  # grows by one PoseStamped per scan; rebuilding it each period would stall the executor
         self._path.header.frame_id = self.config.frames.odom
         frames = self.config.frames
@@ -84,7 +81,7 @@ class OdomNode(Node):
                                       "rejection are off (xyz-only odometry)")
         T_odom_base, step = self.pipeline.register(scan)
         if step.time_reset:
-            self._clear_trajectory()
+            self._path.poses = []
             self.get_logger().warning("time went backwards (looped bag?): odometry reset")
         if step.status in ("skipped", "motion_model"):
             self.get_logger().warning(f"scan at {scan.stamp_ns * 1e-9:.3f} s: {step.message}")
@@ -95,12 +92,12 @@ class OdomNode(Node):
         frames = self.config.frames
         cov = _rotate_covariance(cov_radar, self.pipeline.T_base_radar[:3, :3])
         lin = ang = None
-        if self._last_pose is not None and stamp_ns > self._last_pose[0]:
-            dt = (stamp_ns - self._last_pose[0]) * 1e-9
-            delta = invert(self._last_pose[1]) @ T_odom_base
+        stamps, poses = self.pipeline.stamps_ns, self.pipeline.poses
+        if len(stamps) >= 2 and stamps[-1] > stamps[-2]:  # twist from the previous pose, in the child frame
+            dt = (stamps[-1] - stamps[-2]) * 1e-9
+            delta = invert(poses[-2]) @ poses[-1]
             lin = delta[:3, 3] / dt
             ang = Rotation.from_matrix(delta[:3, :3]).as_rotvec() / dt
-        self._last_pose = (stamp_ns, T_odom_base)
         msg = build_odometry(T_odom_base, stamp_ns, frames.odom, frames.base, pose_covariance=cov,
                              linear_velocity=lin, angular_velocity=ang)
         self.odom_pub.publish(msg)
@@ -126,13 +123,9 @@ class OdomNode(Node):
         self.map_pub.publish(xyz_to_pointcloud2(self.pipeline.map.points(), stamps[-1], self.config.frames.odom))
         self.path_pub.publish(self._path)
 
-    def _clear_trajectory(self) -> None:
-        self._last_pose = None
-        self._path.poses = []
-
     def on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self.pipeline.reset()
-        self._clear_trajectory()
+        self._path.poses = []
         response.success, response.message = True, "odometry and map reset"
         self.get_logger().info("reset by service call")
         return response
@@ -140,7 +133,6 @@ class OdomNode(Node):
     def on_save_map(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         try:
             paths = self.pipeline.save(self.config.output.dir)
-            dump_yaml(self.config, FsPath(self.config.output.dir) / "config.yaml")
         except (OSError, Super4DRError) as err:
             response.success, response.message = False, f"could not save: {err}"
             return response

@@ -10,7 +10,7 @@ import numpy as np
 from super4dr_core.geometry import invert, orthonormalized, se3_exp, se3_log, transform_points
 from super4dr_core.odometry.config import OdometryConfig
 from super4dr_core.odometry.doppler import EgoVelocity, dynamic_mask, estimate_ego_velocity
-from super4dr_core.odometry.geometric import AdaptiveThreshold, LocalMap, deviation, preprocess_mask, register_points
+from super4dr_core.odometry.geometric import AdaptiveThreshold, LocalMap, preprocess_mask, register_points
 from super4dr_core.types import RadarScan
 
 Status = Literal["initialized", "registered", "motion_model", "skipped", "reset"]
@@ -138,7 +138,7 @@ class RadarOdometry:
         message = ""
         if ego is not None and ego.valid and dt > 0:
             T, message = self._fuse_doppler(T, result.covariance[:3, :3], ego, dt)
-        self.threshold.update(deviation(T_pred, T), float(np.median(np.linalg.norm(xyz, axis=1))))
+        self.threshold.update(invert(T_pred) @ T, float(np.median(np.linalg.norm(xyz, axis=1))))
         self.local_map.add(transform_points(T, xyz))
         self.covariance = self.covariance + result.covariance
         return self._commit(OdometryStep(T_odom_radar=T, status="registered", message=message,

@@ -13,7 +13,7 @@ from typing import Literal
 
 import numpy as np
 
-from super4dr_core.geometry import invert, rotation_angle_rad, transform_points, weighted_kabsch
+from super4dr_core.geometry import rotation_angle_rad, transform_points, weighted_kabsch
 from super4dr_core.odometry.config import PreprocessConfig, RegistrationConfig
 from super4dr_core.odometry.nn_grid import VoxelGrid, build_grid, query_grid
 
@@ -181,7 +181,3 @@ class LocalMap:
         """Distance (N,) to the nearest map point (inf beyond max_distance_m) and that point (N, 3)."""
         d, idx = query_grid(self.grid(max_distance_m), points, max_distance_m)
         return d, self.points[np.maximum(idx, 0)]
-
-
-def deviation(T_pred: np.ndarray, T_est: np.ndarray) -> np.ndarray:
-    return invert(T_pred) @ T_est
