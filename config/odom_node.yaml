@@ -19,6 +19,8 @@ super4dr_odometry:
       threshold_sigmas: 2.0       # threshold = this x RMS motion-model deviation (leave-one-out choice on VoD)
       local_map_scans: 150        # the local map: the last N registered scans
       min_correspondences: 8
+      max_rotation_deviation_deg: 10.0  # a result rotated further from the guess is rejected (a flip)
+      motion_prior_std: [1.0, 1.0, 0.03, 0.3, 0.3, 3.0]  # x y z m, roll pitch yaw deg per scan; [] = off
     doppler:                      # used only when clouds carry radial velocity
       enabled: true
       inlier_threshold_mps: 0.25
@@ -28,6 +30,8 @@ super4dr_odometry:
       max_residual_rms_mps: 0.2
       dynamic_threshold_mps: 0.5  # points disagreeing more with the ego-motion are movers and dropped
       max_prior_deviation_m: 0.5
+      max_acceleration_mps2: 15.0  # Doppler velocities jumping faster than this are rejected (movers)
+      max_rejections: 3
       seed: 0
     fields:
       x: x
@@ -42,6 +46,7 @@ super4dr_odometry:
       base: base_link
     extrinsics:
       base_radar: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]   # T_base_radar: x y z qx qy qz qw
+      radar_camera: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0] # T_radar_camera (optical frame), for the map optimizer
     map:
       voxel_size_m: 0.3
       max_voxels: 200000          # bounded memory: farthest voxels go first

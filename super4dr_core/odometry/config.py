@@ -41,6 +41,12 @@ class RegistrationConfig:
     threshold_sigmas: float = 2.0
     local_map_scans: int = 150
     min_correspondences: int = 8
+    # a result rotated further than this from the motion-model guess is a failed registration (a flip)
+    max_rotation_deviation_deg: float = 10.0
+    # per-scan deviation from the constant-velocity guess a platform can make, std of x y z (m) roll pitch
+    # yaw (deg) in its own frame: fused with the registration by covariance, so directions the scan leaves
+    # unconstrained (height, pitch and roll under a narrow vertical field of view) follow the guess; () = off
+    motion_prior_std: tuple[float, ...] = (1.0, 1.0, 0.03, 0.3, 0.3, 3.0)
 
     def validate(self) -> None:
         if self.max_iterations < 1 or self.local_map_scans < 1:
@@ -49,6 +55,9 @@ class RegistrationConfig:
             raise ConfigError("registration: threshold_sigmas must be positive")
         if not 0 < self.min_threshold_m <= self.initial_threshold_m <= self.max_threshold_m:
             raise ConfigError("registration: need 0 < min_threshold_m <= initial_threshold_m <= max_threshold_m")
+        if len(self.motion_prior_std) not in (0, 6) or any(v <= 0 for v in self.motion_prior_std):
+            raise ConfigError("registration.motion_prior_std needs 6 positive values (x y z m, roll pitch yaw "
+                              f"deg) or none, got {self.motion_prior_std}")
 
 
 @dataclass
@@ -63,6 +72,10 @@ class DopplerConfig:
     max_residual_rms_mps: float = 0.2
     dynamic_threshold_mps: float = 0.5
     max_prior_deviation_m: float = 0.5
+    # a velocity that jumps by more than max_acceleration_mps2 * dt + 1 m/s from the tracked one is rejected
+    # (a large mover can outvote the static scene); after max_rejections in a row it is trusted again
+    max_acceleration_mps2: float = 15.0
+    max_rejections: int = 3
     seed: int = 0
 
 

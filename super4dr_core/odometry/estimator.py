@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
 
-from super4dr_core.geometry import invert, orthonormalized, se3_exp, se3_log, transform_points
+from super4dr_core.geometry import invert, orthonormalized, rotation_angle_rad, se3_exp, se3_log, transform_points
 from super4dr_core.odometry.config import OdometryConfig
 from super4dr_core.odometry.doppler import EgoVelocity, dynamic_mask, estimate_ego_velocity
 from super4dr_core.odometry.geometric import AdaptiveThreshold, LocalMap, preprocess_mask, register_points
@@ -49,6 +49,8 @@ class RadarOdometry:
         self.stamps_ns: list[int] = []
         self.covariance = np.zeros((6, 6))
         self._velocity_twist = np.zeros(6)  # per second, (t, rotvec) of T_prev_curr
+        self._rejections = 0  # Doppler velocities rejected in a row
+        self._doppler: tuple[int, np.ndarray] | None = None  # (stamp, velocity) of the last accepted one
         self.last_step: OdometryStep | None = None
 
     @property
@@ -67,6 +69,26 @@ class RadarOdometry:
         self.stamps_ns.append(step.stamp_ns)
         self.last_step = step
         return step.T_odom_radar
+
+    def _fuse_motion_prior(self, T_pred: np.ndarray, T_reg: np.ndarray, cov_odom: np.ndarray) -> np.ndarray:
+        """Fuse the registered pose with the constant-velocity guess by covariance, in the platform frame.
+
+        The registration covariance is of a left perturbation in odom; Ad(T^-1) takes it to the platform frame,
+        where the prior is diagonal. Returns T_pred exp(K eps), eps = log(T_pred^-1 T_reg), K = P (P + C)^-1.
+        """
+        std = self.config.registration.motion_prior_std
+        if not std:
+            return T_reg
+        prior = np.diag(np.square(np.concatenate([std[:3], np.radians(std[3:])])))
+        Ti = invert(T_reg)
+        R, t = Ti[:3, :3], Ti[:3, 3]
+        skew = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+        Ad = np.zeros((6, 6))
+        Ad[:3, :3], Ad[:3, 3:], Ad[3:, 3:] = R, skew @ R, R
+        cov = Ad @ cov_odom @ Ad.T
+        eps = se3_log(invert(T_pred) @ T_reg)
+        K = prior @ np.linalg.inv(prior + cov + 1e-12 * np.eye(6))
+        return T_pred @ se3_exp(K @ eps)
 
     def _fuse_doppler(self, T: np.ndarray, cov_reg_odom: np.ndarray, ego: EgoVelocity, dt: float
                       ) -> tuple[np.ndarray, str]:
@@ -94,6 +116,35 @@ class RadarOdometry:
         out[:3, 3] = last[:3, 3] + R_prev @ t
         return out, ""
 
+    def _checked_velocity(self, ego: EgoVelocity, xyz: np.ndarray, rrv: np.ndarray, stamp_ns: int
+                          ) -> EgoVelocity:
+        """Guard against a large mover outvoting the static scene: a velocity that jumps away from the last
+        accepted one faster than a platform accelerates is re-estimated from the points that agree with the
+        last one; without such a solution it is rejected (trusted again after max_rejections in a row)."""
+        cfg = self.config.doppler
+        if not ego.valid or self._doppler is None:
+            return self._accept(ego, stamp_ns)
+        dt = max((stamp_ns - self._doppler[0]) * 1e-9, 0.0)
+        limit = cfg.max_acceleration_mps2 * dt + 1.0
+        jump = float(np.linalg.norm(ego.velocity_mps - self._doppler[1]))
+        if jump <= limit or self._rejections >= cfg.max_rejections:
+            return self._accept(ego, stamp_ns)
+        agree = ~dynamic_mask(xyz, rrv, self._doppler[1], limit)
+        if np.count_nonzero(agree) >= cfg.min_inliers:
+            guided = estimate_ego_velocity(xyz[agree], rrv[agree], cfg)
+            if guided.valid and np.linalg.norm(guided.velocity_mps - self._doppler[1]) <= limit:
+                inliers = np.zeros(len(xyz), dtype=bool)
+                inliers[np.flatnonzero(agree)[guided.inliers]] = True
+                return self._accept(replace(guided, inliers=inliers), stamp_ns)
+        self._rejections += 1
+        return replace(ego, valid=False, reason=f"velocity jumped by {jump:.1f} m/s from the last accepted")
+
+    def _accept(self, ego: EgoVelocity, stamp_ns: int) -> EgoVelocity:
+        if ego.valid:
+            self._rejections = 0
+            self._doppler = (stamp_ns, ego.velocity_mps.copy())
+        return ego
+
     def register_scan(self, scan: RadarScan) -> np.ndarray:
         """Estimate T_odom_radar (4, 4) at `scan.stamp_ns`."""
         cfg = self.config
@@ -103,12 +154,15 @@ class RadarOdometry:
         keep = preprocess_mask(scan.xyz, cfg.preprocess)
         xyz = scan.xyz[keep].astype(np.float64)
         ego = None
+        delta_pred, dt = self._predict(scan.stamp_ns)
         if cfg.doppler.enabled and scan.rrv is not None and len(xyz) >= 3:
             rrv = scan.rrv[keep]
-            ego = estimate_ego_velocity(xyz, rrv, cfg.doppler)
+            ego = self._checked_velocity(estimate_ego_velocity(xyz, rrv, cfg.doppler), xyz, rrv, scan.stamp_ns)
             if ego.valid:
                 xyz = xyz[~dynamic_mask(xyz, rrv, ego.velocity_mps, cfg.doppler.dynamic_threshold_mps)]
-        delta_pred, dt = self._predict(scan.stamp_ns)
+            elif ego.reason.startswith("velocity jumped") and self._doppler is not None:
+                # drop movers by the last accepted velocity instead
+                xyz = xyz[~dynamic_mask(xyz, rrv, self._doppler[1], cfg.doppler.dynamic_threshold_mps)]
         if ego is not None and ego.valid and dt > 0:
             delta_pred[:3, 3] = ego.velocity_mps * dt
         T_pred = self.last_pose @ delta_pred
@@ -129,12 +183,15 @@ class RadarOdometry:
             max_iterations=reg_cfg.max_iterations, convergence_m=reg_cfg.convergence_m,
             min_correspondences=reg_cfg.min_correspondences,
         )
-        if not result.ok:
-            msg = f"registration failed ({result.correspondences} correspondences): pose from the motion model"
+        deviation_deg = float(np.degrees(rotation_angle_rad(invert(T_pred)[:3, :3] @ result.T[:3, :3])))
+        if not result.ok or deviation_deg > reg_cfg.max_rotation_deviation_deg:
+            why = (f"{result.correspondences} correspondences" if not result.ok
+                   else f"rotated {deviation_deg:.0f} deg from the guess")
+            msg = f"registration failed ({why}): pose from the motion model"
             return self._commit(OdometryStep(T_odom_radar=T_pred, status="motion_model", message=msg,
                                              correspondences=result.correspondences,
                                              covariance=self.covariance.copy(), **base), dt)
-        T = result.T
+        T = self._fuse_motion_prior(T_pred, result.T, result.covariance)
         message = ""
         if ego is not None and ego.valid and dt > 0:
             T, message = self._fuse_doppler(T, result.covariance[:3, :3], ego, dt)
