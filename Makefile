@@ -31,7 +31,7 @@ test: setup
 	$(ROSENV) && $(PY) -m pytest -q test
 
 bench: setup
-	$(ROSENV) && $(PY) bench/bench_odometry.py --data $(DATA) && $(PY) bench/bench_node_latency.py
+	$(ROSENV) && $(PY) bench/bench_odometry.py --data $(DATA) && $(PY) bench/bench_node_latency.py && $(PY) bench/bench_simulate.py
 
 clean:
 	rm -rf $(VENV) out build *.egg-info

@@ -1,7 +1,7 @@
 """Benchmark: odom_node latency (PointCloud2 publish -> Odometry receive) at 15 Hz, across processes, loopback DDS.
 
     python bench/bench_node_latency.py [--bag ../shared/data/vod_radar_xyz/vod_delft_24] [--count 300]
-Without the bag, the scans come from super4dr_core.sim.simple_world.
+Without the bag, the scans come from the simulated street (super4dr_core.sim).
 """
 
 from __future__ import annotations
@@ -31,9 +31,11 @@ def load_scans(bag: Path | None):
 
         with BagReader(bag) as b:
             return list(b.radar_scans("/radar/points")), str(bag)
-    from super4dr_core.sim import simple_world as synthetic
+    from super4dr_core.sim.config import SimConfig
+    from super4dr_core.sim.simulator import Simulator
 
-    return synthetic.scans(300)[0], "synthetic world"
+    sim = Simulator(SimConfig(scene="street", seconds=20.0))
+    return [sim.radar_scan(k).scan for k in range(len(sim.radar_times))], "simulated street (20 s)"
 
 
 def main() -> int:

@@ -4,19 +4,20 @@ Duck-typed: every decoder accepts rclpy messages and rosbags messages alike (att
 takes a `MessageFactory` (rclpy classes by default, or rosbags classes for writing bags).
 """
 
+from msg_adapters.builders import build_odometry, build_path, build_tf_message, odometry_to_pose, stamp_to_ns
 from msg_adapters.factory import MessageFactory, RclpyFactory, RosbagsFactory, default_factory
 from msg_adapters.fields import FieldConfig
-from msg_adapters.pointcloud import pointcloud2_to_scan, pointcloud_to_scan, scan_to_pointcloud2, xyz_to_pointcloud2
 from msg_adapters.image import (
     CameraIntrinsics,
     camera_info_to_intrinsics,
     compressed_to_numpy,
     image_to_numpy,
     image_to_rgb,
+    intrinsics_to_camera_info,
     numpy_to_compressed,
     numpy_to_image,
 )
-from msg_adapters.builders import build_odometry, build_path, odometry_to_pose, stamp_to_ns
+from msg_adapters.pointcloud import pointcloud2_to_scan, pointcloud_to_scan, scan_to_pointcloud2, xyz_to_pointcloud2
 
 __all__ = [
     "CameraIntrinsics",
@@ -26,11 +27,13 @@ __all__ = [
     "RosbagsFactory",
     "build_odometry",
     "build_path",
+    "build_tf_message",
     "camera_info_to_intrinsics",
     "compressed_to_numpy",
     "default_factory",
     "image_to_numpy",
     "image_to_rgb",
+    "intrinsics_to_camera_info",
     "numpy_to_compressed",
     "numpy_to_image",
     "odometry_to_pose",

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -10,7 +11,7 @@ from msg_adapters.factory import MessageFactory, default_factory
 from msg_adapters.header import build_header, stamp_to_ns
 from super4dr_core.geometry import matrix_to_quat, pose_from_xyz_quat
 
-__all__ = ["build_odometry", "build_path", "build_pose", "odometry_to_pose", "stamp_to_ns"]
+__all__ = ["build_odometry", "build_path", "build_pose", "build_tf_message", "odometry_to_pose", "stamp_to_ns"]
 
 
 def build_pose(T: np.ndarray, factory: MessageFactory) -> Any:
@@ -27,6 +28,24 @@ def build_pose(T: np.ndarray, factory: MessageFactory) -> Any:
 
 def _vector3(v: np.ndarray, factory: MessageFactory) -> Any:
     return factory.make("geometry_msgs/msg/Vector3", x=float(v[0]), y=float(v[1]), z=float(v[2]))
+
+
+def build_tf_message(transforms: Sequence[tuple[np.ndarray, str, str]], stamp_ns: int,
+                     factory: MessageFactory | None = None) -> Any:
+    """tf2_msgs/TFMessage from (T_parent_child, parent, child) triples (for /tf or /tf_static)."""
+    factory = factory or default_factory()
+    out = []
+    for T, parent, child in transforms:
+        q = matrix_to_quat(T[:3, :3])
+        out.append(factory.make(
+            "geometry_msgs/msg/TransformStamped",
+            header=build_header(stamp_ns, parent, factory),
+            child_frame_id=child,
+            transform=factory.make("geometry_msgs/msg/Transform", translation=_vector3(T[:3, 3], factory),
+                                   rotation=factory.make("geometry_msgs/msg/Quaternion", x=float(q[0]),
+                                                         y=float(q[1]), z=float(q[2]), w=float(q[3]))),
+        ))
+    return factory.make("tf2_msgs/msg/TFMessage", transforms=out)
 
 
 def build_odometry(

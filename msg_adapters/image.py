@@ -176,3 +176,24 @@ def camera_info_to_intrinsics(msg: Any) -> CameraIntrinsics:
         P=P,
         frame_id=str(msg.header.frame_id),
     )
+
+
+def intrinsics_to_camera_info(intrinsics: CameraIntrinsics, stamp_ns: int, factory: MessageFactory | None = None
+                              ) -> Any:
+    """CameraIntrinsics -> sensor_msgs/CameraInfo (R identity: a monocular camera)."""
+    factory = factory or default_factory()
+    return factory.make(
+        "sensor_msgs/msg/CameraInfo",
+        header=build_header(stamp_ns, intrinsics.frame_id, factory),
+        height=int(intrinsics.height),
+        width=int(intrinsics.width),
+        distortion_model=intrinsics.distortion_model,
+        d=np.asarray(intrinsics.D, dtype=np.float64).reshape(-1),
+        k=np.asarray(intrinsics.K, dtype=np.float64).reshape(9),
+        r=np.eye(3).reshape(9),
+        p=np.asarray(intrinsics.P, dtype=np.float64).reshape(12),
+        binning_x=0,
+        binning_y=0,
+        roi=factory.make("sensor_msgs/msg/RegionOfInterest", x_offset=0, y_offset=0, height=0, width=0,
+                         do_rectify=False),
+    )

@@ -1,4 +1,4 @@
-"""`super4dr` command line: odometry, eval, replay, topics. Heavy imports are deferred into each command."""
+"""`super4dr` command line: odometry, eval, replay, topics, simulate. Heavy imports are deferred into each command."""
 
 from __future__ import annotations
 
@@ -80,6 +80,39 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sim_config(args: argparse.Namespace):
+    from super4dr_core.config import from_dict, load_yaml, to_dict
+    from super4dr_core.sim.config import SimConfig
+
+    base = load_yaml(SimConfig, args.config) if args.config else SimConfig()
+    data = to_dict(base)
+    for key, value in (("scene", args.scene), ("seed", args.seed), ("seconds", args.seconds)):
+        if value is not None:
+            data[key] = value
+    overrides = {("radar", "points_per_scan"): args.radar_points, ("camera", "width"): args.width,
+                 ("camera", "height"): args.height, ("camera", "rate_hz"): args.camera_rate,
+                 ("camera", "mode"): args.camera_mode, ("camera", "fog_visibility_m"): args.fog,
+                 ("trajectory", "platform"): args.platform}
+    for (section, key), value in overrides.items():
+        if value is not None:
+            data[section][key] = value
+    if args.night:
+        data["camera"]["night"] = True
+    if args.no_camera:
+        data["camera"]["enabled"] = False
+    return from_dict(SimConfig, data)
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from super4dr_core.sim.record import record
+
+    rec = record(_sim_config(args), args.out, progress=not args.quiet)
+    print(json.dumps({"recording": str(rec.path), "scans": rec.scans, "images": rec.images,
+                      "reference_points": rec.reference_points, "simulated_s": rec.seconds,
+                      "elapsed_s": round(rec.elapsed_s, 2)}, indent=2))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="super4dr", description="Super4DR: 4D radar odometry and mapping tools.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -109,6 +142,24 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--loop", action="store_true", help="play again and again")
     r.add_argument("--wait", type=float, default=10.0, help="seconds to wait for a subscriber before starting")
     r.set_defaults(func=_cmd_replay)
+
+    s = sub.add_parser("simulate", help="record a simulated 4D radar + camera sequence with ground truth")
+    s.add_argument("--scene", default=None, help="street (default), campus, parking or random")
+    s.add_argument("--seconds", type=float, default=None, help="duration (default 30)")
+    s.add_argument("--seed", type=int, default=None, help="random seed (default 0)")
+    s.add_argument("--out", required=True, type=Path, help="output recording folder (rosbag2 + ground truth)")
+    s.add_argument("--config", default=None, help="YAML simulator config (keys of SimConfig); flags override it")
+    s.add_argument("--radar-points", type=int, default=None, help="mean detections per scan (default 300)")
+    s.add_argument("--width", type=int, default=None, help="image width (default 320)")
+    s.add_argument("--height", type=int, default=None, help="image height (default 240)")
+    s.add_argument("--camera-rate", type=float, default=None, help="images per second (default 10)")
+    s.add_argument("--camera-mode", choices=("rgb", "thermal"), default=None)
+    s.add_argument("--night", action="store_true", help="night: headlights only")
+    s.add_argument("--fog", type=float, default=None, help="fog visibility in m (0: clear)")
+    s.add_argument("--no-camera", action="store_true", help="radar and ground truth only")
+    s.add_argument("--platform", choices=("vehicle", "handheld"), default=None)
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=_cmd_simulate)
 
     t = sub.add_parser("topics", help="list the topics of a recording with types and counts")
     t.add_argument("bag")

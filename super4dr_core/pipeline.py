@@ -23,18 +23,30 @@ class FramesConfig:
 
 @dataclass
 class ExtrinsicsConfig:
-    # T_base_radar as x, y, z, qx, qy, qz, qw
+    """Sensor extrinsics as x, y, z, qx, qy, qz, qw: T_base_radar, and T_radar_camera (optical camera frame;
+    read by the map optimizer)."""
+
     base_radar: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+    radar_camera: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
 
     def validate(self) -> None:
-        if len(self.base_radar) != 7:
-            raise ConfigError(f"extrinsics.base_radar needs 7 values (x y z qx qy qz qw), got {self.base_radar}")
-        if np.linalg.norm(self.base_radar[3:]) < 1e-9:
-            raise ConfigError("extrinsics.base_radar has a zero quaternion")
+        for name in ("base_radar", "radar_camera"):
+            v = getattr(self, name)
+            if len(v) != 7:
+                raise ConfigError(f"extrinsics.{name} needs 7 values (x y z qx qy qz qw), got {v}")
+            if np.linalg.norm(v[3:]) < 1e-9:
+                raise ConfigError(f"extrinsics.{name} has a zero quaternion")
+
+    @staticmethod
+    def _pose(v: tuple[float, ...]) -> np.ndarray:
+        a = np.asarray(v, dtype=np.float64)
+        return pose_from_xyz_quat(a[:3], a[3:])
 
     def T_base_radar(self) -> np.ndarray:
-        v = np.asarray(self.base_radar, dtype=np.float64)
-        return pose_from_xyz_quat(v[:3], v[3:])
+        return self._pose(self.base_radar)
+
+    def T_radar_camera(self) -> np.ndarray:
+        return self._pose(self.radar_camera)
 
 
 @dataclass

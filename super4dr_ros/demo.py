@@ -1,7 +1,9 @@
 """`make demo`: replay a recording through odom_node and write trajectory, map, metrics and a plot.
 
-Recording: ../shared/data/vod_radar_xyz/vod_delft_12 (real VoD radar) when present beside the checkout, else the
-simple simulated street (super4dr_core.sim.simple_world), generated once and cached in the output folder.
+Recording: the embedded simulated street (30 s of 4D radar + camera with ground truth, super4dr_core.sim),
+generated on first use and cached in the output folder by scene, seed and version; or any recording given with
+--bag (a real one: ../shared/data/vod_radar_xyz/vod_delft_12). A recording folder's extrinsics.yaml, when there,
+is passed to the node as a params file.
 """
 
 from __future__ import annotations
@@ -14,23 +16,20 @@ import subprocess
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-VOD_DEFAULT = Path("../shared/data/vod_radar_xyz/vod_delft_12")
+DEMO_SCENE = {"scene": "street", "seed": 0, "seconds": 30.0}
 
 
-def _pick_recording(out: Path, bag: Path | None) -> tuple[Path, str]:
+def _pick_recording(out: Path, bag: Path | None, seconds: float) -> tuple[Path, str]:
     if bag is not None:
         return bag, f"the recording {bag}"
-    if VOD_DEFAULT.exists():
-        return VOD_DEFAULT, f"the real VoD recording {VOD_DEFAULT} (found beside the checkout)"
-    from super4dr_core import __version__
-    from super4dr_core.sim import simple_world
+    from super4dr_core.config import from_dict
+    from super4dr_core.sim.config import SimConfig
+    from super4dr_core.sim.record import cached_recording
 
-    cached = out / "cache" / f"simple_world_seed0_v{__version__}"
-    if not cached.exists():
-        cached.parent.mkdir(parents=True, exist_ok=True)
-        simple_world.record(cached, 300, seed=0)
-    return cached, f"the simulated street {cached} ({VOD_DEFAULT} is not present)"
+    config = from_dict(SimConfig, {**DEMO_SCENE, "seconds": seconds})
+    path, reused = cached_recording(out / "cache", config, progress=True)
+    return path, (f"the simulated {config.scene} (seed {config.seed}, {config.seconds:.0f} s, "
+                  f"{'reused from' if reused else 'generated in'} {path})")
 
 
 def _plot(gt, est, path: Path, title: str) -> None:
@@ -58,6 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("out/demo"))
     ap.add_argument("--bag", type=Path, default=None, help="recording to replay instead of the default")
     ap.add_argument("--rate", type=float, default=2.0, help="replay rate")
+    ap.add_argument("--seconds", type=float, default=DEMO_SCENE["seconds"], help="length of the simulated drive")
     args = ap.parse_args(argv)
 
     from super4dr_ros.loopback import apply_loopback_env
@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
 
     out = args.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
-    bag, what = _pick_recording(out, args.bag)
+    bag, what = _pick_recording(out, args.bag, args.seconds)
     print(f"demo: replaying {what} through odom_node at {args.rate}x", flush=True)
     with BagReader(bag) as reader:
         n_scans = reader.count("/radar/points")
@@ -81,7 +81,9 @@ def main(argv: list[str] | None = None) -> int:
 
     bindir = Path(sys.prefix) / "bin"
     node_log = open(out / "odom_node.log", "wb")
-    node = subprocess.Popen([str(bindir / "odom_node"), "--ros-args", "-p", f"output.dir:={out}",
+    extrinsics = bag / "extrinsics.yaml" if bag.is_dir() else None
+    params = ["--params-file", str(extrinsics)] if extrinsics is not None and extrinsics.exists() else []
+    node = subprocess.Popen([str(bindir / "odom_node"), "--ros-args", *params, "-p", f"output.dir:={out}",
                              "-p", "input.qos:=reliable"],  # lossless replay
                             stdout=node_log, stderr=subprocess.STDOUT, start_new_session=True)
     probe = RosProbe("super4dr_demo")
@@ -105,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     metrics = evaluate_odometry(gt, est).as_dict()
     metrics.update({"recording": str(bag), "scans": n_scans, "odometry_received": len(odoms)})
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
-    _plot(gt, est, out / "trajectory.png", f"{bag.name}: t_rel {metrics['t_rel']:.3f} m/m, "
+    _plot(gt, est, out / "trajectory.png", f"{bag.name}\nt_rel {metrics['t_rel']:.3f} m/m, "
                                             f"r_rel {metrics['r_rel']:.3f} deg/m, ATE {metrics['ate_rmse_m']:.2f} m")
     print(json.dumps(metrics, indent=2))
     print(f"demo: wrote trajectory.tum, trajectory_kitti.txt, map.ply, config.yaml, metrics.json, trajectory.png "

@@ -1,4 +1,5 @@
-"""`make demo`'s entry point on a small simulated recording: every output file, metrics against ground truth."""
+"""`make demo`'s entry point on the embedded simulated drive (shortened): the recording is generated, then
+reused from the cache; every output file; metrics against the ground truth."""
 
 from __future__ import annotations
 
@@ -6,19 +7,24 @@ import json
 import sys
 
 from proc_helpers import run
-from super4dr_core.sim import simple_world
 
 
-def test_demo_writes_trajectory_map_metrics_and_plot(tmp_path):
-    simple_world.record(tmp_path / "rec", 60, seed=1)
+def test_demo_simulates_replays_and_reports(tmp_path):
     out = tmp_path / "demo"
-    r = run([sys.executable, "-m", "super4dr_ros.demo", "--bag", str(tmp_path / "rec"), "--rate", "4", "--out",
-             str(out)], timeout=180)
+    cmd = [sys.executable, "-m", "super4dr_ros.demo", "--seconds", "8", "--rate", "4", "--out", str(out)]
+    r = run(cmd, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
+    assert "generated in" in r.stdout
     for name in ("trajectory.tum", "trajectory_kitti.txt", "map.ply", "config.yaml", "metrics.json",
                  "trajectory.png", "odom_node.log"):
         assert (out / name).stat().st_size > 0, name
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["odometry_received"] == metrics["scans"] == 60
-    assert metrics["ate_rmse_m"] < 0.3
+    assert metrics["odometry_received"] == metrics["scans"] == 120
+    assert metrics["path_length_m"] > 70 and metrics["ate_rmse_m"] < 0.5
     assert (out / "trajectory.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # the node got the recording's extrinsics (radar on the front bumper)
+    assert "3.6" in (out / "config.yaml").read_text()
+
+    r = run(cmd, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "reused from" in r.stdout
