@@ -114,3 +114,36 @@ def test_reset_clears_state():
     odo.register_scan(scans[5])
     np.testing.assert_array_equal(odo.last_pose, np.eye(4))
     assert invert(odo.last_pose).shape == (4, 4)
+
+
+def test_motion_prior_holds_height_under_a_narrow_vertical_field_of_view():
+    """Simulated street, 15 s: without the prior the height drifts metres (measured 5.8 m at the end, t_rel
+    0.065); with it the height stays within 1 m and t_rel drops (measured 0.05 m, 0.027)."""
+    from super4dr_core.config import from_dict
+    from super4dr_core.pipeline import OdometryPipeline, PipelineConfig
+    from super4dr_core.sim.config import SimConfig
+    from super4dr_core.sim.simulator import Simulator
+
+    sim = Simulator(SimConfig(scene="street", seconds=15.0, seed=0))
+    scans = [sim.radar_scan(k).scan for k in range(len(sim.radar_times))]
+    gt = sim.ground_truth(sim.radar_times)
+    result = {}
+    for name, prior in (("off", []), ("on", list(PipelineConfig().registration.motion_prior_std))):
+        p = OdometryPipeline(from_dict(PipelineConfig, {"extrinsics": sim.extrinsics(),
+                                                        "registration": {"motion_prior_std": prior}}))
+        for s in scans:
+            p.process(s)
+        traj = p.trajectory()
+        result[name] = (np.abs(traj.poses[:, 2, 3] - gt.poses[:, 2, 3]).max(), evaluate_odometry(gt, traj).t_rel)
+    assert result["off"][0] > 2.0 and result["on"][0] < 1.0
+    assert result["on"][1] < 0.6 * result["off"][1]
+
+
+def test_motion_prior_needs_six_positive_values():
+    from super4dr_core.config import from_dict
+    from super4dr_core.errors import ConfigError
+    from super4dr_core.odometry.config import RegistrationConfig
+
+    assert from_dict(RegistrationConfig, {"motion_prior_std": []}).motion_prior_std == ()
+    with pytest.raises(ConfigError, match="motion_prior_std"):
+        from_dict(RegistrationConfig, {"motion_prior_std": [1.0, 2.0]})

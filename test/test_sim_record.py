@@ -120,13 +120,8 @@ def test_geometric_odometry_tracks_the_demo_drive():
     """The embedded demo drive (street, seed 0, 30 s): measured t_rel 0.024, r_rel 0.088 deg/m, ATE 0.70 m."""
     from super4dr_core.eval.trajectory import evaluate_odometry
     from super4dr_core.pipeline import OdometryPipeline
-    from super4dr_core.sim.record import extrinsics_params
-
     sim = Simulator(SimConfig(scene="street", seconds=30.0, seed=0))
-    import yaml
-
-    params = yaml.safe_load(extrinsics_params(sim))["/**"]["ros__parameters"]
-    pipeline = OdometryPipeline(from_dict(PipelineConfig, params))
+    pipeline = OdometryPipeline(from_dict(PipelineConfig, {"extrinsics": sim.extrinsics()}))
     for k in range(len(sim.radar_times)):
         pipeline.process(sim.radar_scan(k).scan)
     m = evaluate_odometry(sim.ground_truth(sim.radar_times), pipeline.trajectory())

@@ -23,7 +23,6 @@ from pathlib import Path
 import numpy as np
 
 from super4dr_core.errors import BagError
-from super4dr_core.geometry import pose_to_xyz_quat
 from super4dr_core.sim.config import SimConfig
 from super4dr_core.sim.simulator import Simulator
 
@@ -46,19 +45,13 @@ class Recording:
     elapsed_s: float  # wall time to generate
 
 
-def _xyzq(T: np.ndarray) -> list[float]:
-    xyz, q = pose_to_xyz_quat(T)
-    return [round(float(v), 9) for v in (*xyz, *q)]
-
-
 def extrinsics_params(sim: Simulator) -> str:
     """The extrinsics as a ROS 2 params file for every node (`--params-file`; `super4dr odometry --config`)."""
     return (
         "# Extrinsics of the simulated platform, x y z qx qy qz qw.\n"
         "# base_radar: T_base_link_radar; radar_camera: T_radar_camera (camera = optical frame).\n"
         "/**:\n  ros__parameters:\n    extrinsics:\n"
-        f"      base_radar: {json.dumps(_xyzq(sim.T_base_radar))}\n"
-        f"      radar_camera: {json.dumps(_xyzq(sim.T_radar_camera))}\n"
+        + "".join(f"      {name}: {json.dumps(values)}\n" for name, values in sim.extrinsics().items())
     )
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from super4dr_core.geometry import invert, make_pose, transform_points
+from super4dr_core.geometry import invert, make_pose, pose_to_xyz_quat, transform_points
 from super4dr_core.sim.camera import CameraFrame, CameraModel
 from super4dr_core.sim.config import SimConfig
 from super4dr_core.sim.motion import Motion
@@ -99,6 +99,14 @@ class Simulator:
         """Linear and angular velocity of base_link in base_link (the twist of nav_msgs/Odometry)."""
         v_world, w = self.motion.frame_velocity(t, np.eye(4))
         return self.T_world_base(t)[:3, :3].T @ v_world, w
+
+    def extrinsics(self) -> dict[str, list[float]]:
+        """The `extrinsics` section of the pipeline/node config: base_radar and radar_camera, x y z qx qy qz qw."""
+        def xyzq(T: np.ndarray) -> list[float]:
+            xyz, q = pose_to_xyz_quat(T)
+            return [round(float(v), 9) for v in (*xyz, *q)]
+
+        return {"base_radar": xyzq(self.T_base_radar), "radar_camera": xyzq(self.T_radar_camera)}
 
     def reference_map(self) -> np.ndarray:
         """The static world as a survey LiDAR along the path would map it, in the odom frame."""
