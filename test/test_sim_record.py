@@ -127,3 +127,19 @@ def test_geometric_odometry_tracks_the_demo_drive():
     m = evaluate_odometry(sim.ground_truth(sim.radar_times), pipeline.trajectory())
     assert m.path_length_m > 200
     assert m.t_rel < 0.035 and m.r_rel < 0.13 and m.ate_rmse_m < 1.0
+
+
+def test_simulate_from_a_config_file_with_flags_on_top(tmp_path):
+    cfg = tmp_path / "sim.yaml"
+    cfg.write_text("scene: campus\nseconds: 1.0\nradar:\n  points_per_scan: 1200\ncamera:\n  width: 64\n  height: 48\n")
+    out = tmp_path / "rec"
+    r = run([exe("super4dr"), "simulate", "--config", str(cfg), "--no-camera", "--platform", "handheld", "--quiet",
+             "--out", str(out)])
+    assert r.returncode == 0, r.stderr
+    with BagReader(out) as bag:
+        names = {t.name for t in bag.topics()}
+        scans = list(bag.radar_scans("/radar/points"))
+    assert "/camera/image_raw" not in names and len(scans) == 15
+    assert np.mean([len(s) for s in scans]) > 900
+    written = load_yaml(SimConfig, out / "simulation.yaml", section="config")
+    assert written.scene == "campus" and written.trajectory.platform == "handheld" and not written.camera.enabled

@@ -87,8 +87,8 @@ class Simulator:
     def ground_truth(self, times: np.ndarray | None = None) -> Trajectory:
         """T_odom_base at `times` (s from the start; default: every radar and camera instant), with stamps."""
         if times is None:  # on the stamps (ns) so that coinciding radar and camera instants appear once
-            stamps = np.union1d([self.stamp_ns(t) for t in self.radar_times],
-                                [self.stamp_ns(t) for t in self.camera_times]).astype(np.int64)
+            stamps = np.union1d(np.array([self.stamp_ns(t) for t in self.radar_times], dtype=np.int64),
+                                np.array([self.stamp_ns(t) for t in self.camera_times], dtype=np.int64))
             times = (stamps - self.start_ns) * 1e-9
         else:
             times = np.asarray(times, dtype=np.float64)
