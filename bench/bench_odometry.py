@@ -1,7 +1,11 @@
-"""Benchmark: our geometric odometry vs KISS-ICP (Python API, frame-to-map, voxel 0.5 m, max range 100 m) on the
-same frames of every bag in a data folder, in one process. Prints a table and writes JSON.
+"""Benchmark: our geometric odometry, the learned estimator (network step refined by the registration, and the
+network alone) and KISS-ICP (Python API, frame-to-map, voxel 0.5 m, max range 100 m) on the same frames of every
+bag in a data folder, in one process. Prints a table and writes JSON.
 
-    python bench/bench_odometry.py --data ../shared/data/vod_radar_xyz [--out out/bench/odometry.json]
+    python bench/bench_odometry.py --data ../shared/data/vod_radar_xyz [--model CKPT] [--out out/bench/odometry.json]
+
+--model defaults to the shipped checkpoint (super4dr_core/odometry/models/vod_xyz.pt) when it exists. Note: that
+checkpoint was trained (self-supervised, no labels) on these five bags, so its numbers here are in-sample.
 """
 
 from __future__ import annotations
@@ -22,15 +26,20 @@ from super4dr_core.odometry import RadarOdometry  # noqa: E402
 from super4dr_core.types import Trajectory  # noqa: E402
 
 
+SHIPPED = Path(__file__).resolve().parents[1] / "super4dr_core" / "odometry" / "models" / "vod_xyz.pt"
+
+
 def find_bags(data: Path) -> list[Path]:
     return sorted(p.parent for p in data.glob("*/metadata.yaml"))
 
 
-def run_ours(scans) -> tuple[np.ndarray, list[float]]:
+def run_ours(scans, model: str = "", refine: bool = True) -> tuple[np.ndarray, list[float]]:
+    from super4dr_core.config import from_dict
+    from super4dr_core.odometry import OdometryConfig
     from super4dr_core.odometry.nn_grid import warm_up
 
     warm_up()
-    odo = RadarOdometry()
+    odo = RadarOdometry(from_dict(OdometryConfig, {"model": {"path": model, "refine": refine}}))
     poses, times = [], []
     for s in scans:
         t0 = time.perf_counter()
@@ -63,6 +72,7 @@ def main() -> int:
     ap.add_argument("--topic", default="/radar/points")
     ap.add_argument("--gt-topic", default="/ground_truth/odom")
     ap.add_argument("--out", type=Path, default=Path("out/bench/odometry.json"))
+    ap.add_argument("--model", default="", help="checkpoint for the learned estimator (default: the shipped one)")
     args = ap.parse_args()
     bags = find_bags(args.data)
     if not bags:
@@ -73,27 +83,33 @@ def main() -> int:
         with BagReader(bag_path) as bag:
             recordings.append((bag_path.name, list(bag.radar_scans(args.topic)),
                                Trajectory(*bag.odometry(args.gt_topic))))
+    methods = {"geometric": run_ours}
+    model = args.model or (str(SHIPPED) if SHIPPED.exists() else "")
+    if model:
+        methods["learned"] = lambda scans: run_ours(scans, model, refine=True)
+        methods["network"] = lambda scans: run_ours(scans, model, refine=False)
+    methods["kiss"] = run_kiss  # last: its TBB worker threads outlive each call and would compete
     rows = [{"bag": name, "frames": len(scans)} for name, scans, _ in recordings]
-    # all of ours first, then all of KISS-ICP: its TBB worker threads outlive each call and would compete
-    for name, fn in (("ours", run_ours), ("kiss", run_kiss)):
+    for name, fn in methods.items():
         for row, (_, scans, gt) in zip(rows, recordings):
             poses, times = fn(scans)
             m = evaluate_odometry(gt, Trajectory([s.stamp_ns for s in scans], poses))
             row[name] = {"t_rel": m.t_rel, "r_rel": m.r_rel, "ate_m": m.ate_rmse_m,
-                         "ms_median": 1000 * float(np.median(times))}
-    keys = ("t_rel", "r_rel", "ate_m", "ms_median")
-    mean = {n: {k: float(np.mean([r[n][k] for r in rows])) for k in keys} for n in ("ours", "kiss")}
-    hdr = f"{'bag':14s} {'frames':>6s} | " + " ".join(f"{'ours ' + k:>14s}" for k in keys) + " | " + \
-        " ".join(f"{'kiss ' + k:>14s}" for k in keys)
+                         "ms_median": 1000 * float(np.median(times)), "ms_p99": 1000 * float(np.percentile(times, 99))}
+    keys = ("t_rel", "r_rel", "ate_m", "ms_median", "ms_p99")
+    mean = {n: {k: float(np.mean([r[n][k] for r in rows])) for k in keys} for n in methods}
+    hdr = f"{'bag':14s} {'frames':>6s} {'method':>10s} | " + " ".join(f"{k:>10s}" for k in keys)
     print(hdr)
     print("-" * len(hdr))
     for r in rows + [{"bag": "MEAN", "frames": sum(r["frames"] for r in rows), **mean}]:
-        print(f"{r['bag']:14s} {r['frames']:6d} | " + " ".join(f"{r['ours'][k]:14.4f}" for k in keys) + " | "
-              + " ".join(f"{r['kiss'][k]:14.4f}" for k in keys))
-    ratios = {k: mean["ours"][k] / mean["kiss"][k] for k in keys}
-    print("ratio ours/KISS: " + ", ".join(f"{k} {v:.2f}x" for k, v in ratios.items()))
+        for n in methods:
+            print(f"{r['bag']:14s} {r['frames']:6d} {n:>10s} | " + " ".join(f"{r[n][k]:10.4f}" for k in keys))
+    ratios = {n: {k: mean[n][k] / mean["kiss"][k] for k in keys} for n in methods if n != "kiss"}
+    for n, rs in ratios.items():
+        print(f"ratio {n}/KISS: " + ", ".join(f"{k} {v:.2f}x" for k, v in rs.items()))
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"bags": rows, "mean": mean, "ratio_ours_over_kiss": ratios}, indent=2))
+    args.out.write_text(json.dumps({"model": model, "bags": rows, "mean": mean, "ratio_over_kiss": ratios},
+                                   indent=2))
     print(f"wrote {args.out}")
     return 0
 

@@ -2,7 +2,7 @@
 # Use: odom_node --ros-args --params-file config/odom_node.yaml
 super4dr_odometry:
   ros__parameters:
-    estimator: geometric          # the paper's teacher; 'learned' comes with the network issue
+    estimator: geometric          # the paper's teacher; a model.path selects 'learned'
     preprocess:
       min_range_m: 1.0
       max_range_m: 100.0
@@ -33,6 +33,10 @@ super4dr_odometry:
       max_acceleration_mps2: 15.0  # Doppler velocities jumping faster than this are rejected (movers)
       max_rejections: 3
       seed: 0
+    model:                        # the learned estimator (super4dr train); empty path: geometric only
+      path: ""
+      refine: true                # the network's step guides the scan-to-map registration; false: network alone
+      threads: 1                  # torch threads; one is fastest for a 256-point pair
     fields:
       x: x
       y: y

@@ -21,6 +21,8 @@ def _cmd_odometry(args: argparse.Namespace) -> int:
 
     config = load_yaml(PipelineConfig, args.config) if args.config else from_dict(PipelineConfig, {})
     config.output.dir = str(args.out)
+    if args.model:
+        config.model.path = str(args.model)
     pipeline = OdometryPipeline(config)
     out = Path(args.out)
     with BagReader(args.bag) as bag:
@@ -113,6 +115,31 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_train(args: argparse.Namespace) -> int:
+    import logging
+
+    from super4dr_core.config import from_dict, load_yaml, to_dict
+    from super4dr_core.odometry.train import TrainConfig, load_sequence, train
+
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    config = load_yaml(TrainConfig, args.config) if args.config else TrainConfig()
+    data = to_dict(config)
+    for key in ("epochs", "batch_size", "seed", "threads"):
+        if getattr(args, key) is not None:
+            data[key] = getattr(args, key)
+    if args.points is not None:
+        data["network"]["n_points"] = args.points
+    if args.features:
+        data["network"]["use_features"] = True
+    config = from_dict(TrainConfig, data)
+    train_seqs = [load_sequence(b, config.network, topic=args.topic, gt_topic=None) for b in args.bag]
+    val_seqs = [load_sequence(b, config.network, topic=args.topic, gt_topic=args.gt_topic) for b in args.val_bag]
+    history = train(train_seqs, config, args.out, val_seqs=val_seqs, resume=args.resume, progress=not args.quiet)
+    print(json.dumps({"checkpoint": str(args.out), "epochs": len(history), "last": history[-1] if history else {}},
+                     indent=2))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="super4dr", description="Super4DR: 4D radar odometry and mapping tools.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -123,6 +150,7 @@ def build_parser() -> argparse.ArgumentParser:
     o.add_argument("--gt-topic", default=None, help="nav_msgs/Odometry ground-truth topic for metrics.json")
     o.add_argument("--out", required=True, type=Path, help="output folder")
     o.add_argument("--config", default=None, help="YAML config (core keys, or a ROS params file of odom_node)")
+    o.add_argument("--model", default=None, help="checkpoint of `super4dr train`: the learned estimator")
     o.add_argument("--quiet", action="store_true", help="no progress bar")
     o.set_defaults(func=_cmd_odometry)
 
@@ -160,6 +188,24 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--platform", choices=("vehicle", "handheld"), default=None)
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     s.set_defaults(func=_cmd_simulate)
+
+    tr = sub.add_parser("train", help="train the odometry network self-supervised (no labels) from recordings")
+    tr.add_argument("--bag", nargs="+", required=True, help="training recordings")
+    tr.add_argument("--val-bag", nargs="*", default=[], help="validation recordings (t_rel/r_rel each epoch when "
+                                                              "they have ground truth; never used for training)")
+    tr.add_argument("--out", required=True, type=Path, help="checkpoint file (written after every epoch)")
+    tr.add_argument("--config", default=None, help="YAML TrainConfig (network, losses, schedule)")
+    tr.add_argument("--epochs", type=int, default=None)
+    tr.add_argument("--batch-size", dest="batch_size", type=int, default=None)
+    tr.add_argument("--points", type=int, default=None, help="points per scan after FPS (default 256)")
+    tr.add_argument("--features", action="store_true", help="use RRV and RCS as point features")
+    tr.add_argument("--seed", type=int, default=None)
+    tr.add_argument("--threads", type=int, default=None, help="torch threads")
+    tr.add_argument("--topic", default="/radar/points")
+    tr.add_argument("--gt-topic", default="/ground_truth/odom", help="validation ground truth")
+    tr.add_argument("--resume", action="store_true", help="continue the checkpoint at --out")
+    tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    tr.set_defaults(func=_cmd_train)
 
     t = sub.add_parser("topics", help="list the topics of a recording with types and counts")
     t.add_argument("bag")

@@ -73,7 +73,7 @@ class PipelineConfig(OdometryConfig):
 
     def odometry_config(self) -> OdometryConfig:
         return OdometryConfig(estimator=self.estimator, preprocess=self.preprocess,
-                              registration=self.registration, doppler=self.doppler)
+                              registration=self.registration, doppler=self.doppler, model=self.model)
 
 
 class OdometryPipeline:

@@ -65,7 +65,8 @@ class OdomNode(Node):
         except ImportError:
             self.get_logger().info("tf2_ros is not installed: the odom->base_link transform is not broadcast")
         self.get_logger().info(
-            f"super4dr odometry ({self.config.estimator}) on '{self.resolve_topic_name('radar/points')}', "
+            f"super4dr odometry ({'learned: ' + self.config.model.path if self.config.uses_model else 'geometric'})"
+            f" on '{self.resolve_topic_name('radar/points')}', "
             f"frames {frames.odom} -> {frames.base}"
         )
 

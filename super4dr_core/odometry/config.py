@@ -80,14 +80,29 @@ class DopplerConfig:
 
 
 @dataclass
+class ModelConfig:
+    """The learned estimator: a checkpoint of `super4dr train` (empty: none). `refine`: the network's step is the
+    motion guess of the scan-to-map registration (which then runs as usual); off: the network's poses alone."""
+
+    path: str = ""
+    refine: bool = True
+    threads: int = 1  # torch threads at inference: one is fastest for a 256-point pair (0: torch's default)
+
+
+@dataclass
 class OdometryConfig:
-    """Everything `RadarOdometry` needs; `estimator` picks the method."""
+    """Everything `RadarOdometry` needs; `estimator` picks the method (a model path selects `learned`)."""
 
     estimator: Literal["geometric", "learned"] = "geometric"
     preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
     registration: RegistrationConfig = field(default_factory=RegistrationConfig)
     doppler: DopplerConfig = field(default_factory=DopplerConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
 
     def validate(self) -> None:
-        if self.estimator == "learned":
-            raise ConfigError("estimator 'learned' needs a trained model; it is not available in this version")
+        if self.estimator == "learned" and not self.model.path:
+            raise ConfigError("estimator 'learned' needs model.path (a checkpoint of `super4dr train`)")
+
+    @property
+    def uses_model(self) -> bool:
+        return self.estimator == "learned" or bool(self.model.path)

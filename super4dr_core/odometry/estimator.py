@@ -13,7 +13,7 @@ from super4dr_core.odometry.doppler import EgoVelocity, dynamic_mask, estimate_e
 from super4dr_core.odometry.geometric import AdaptiveThreshold, LocalMap, preprocess_mask, register_points
 from super4dr_core.types import RadarScan
 
-Status = Literal["initialized", "registered", "motion_model", "skipped", "reset"]
+Status = Literal["initialized", "registered", "motion_model", "skipped", "reset", "learned"]
 
 
 @dataclass
@@ -40,6 +40,11 @@ class RadarOdometry:
 
     def __init__(self, config: OdometryConfig | None = None) -> None:
         self.config = config or OdometryConfig()
+        self.learned = None
+        if self.config.uses_model:
+            from super4dr_core.odometry.learned import LearnedMotion
+
+            self.learned = LearnedMotion(self.config.model)
         self.reset()
 
     def reset(self) -> None:
@@ -52,6 +57,8 @@ class RadarOdometry:
         self._rejections = 0  # Doppler velocities rejected in a row
         self._doppler: tuple[int, np.ndarray] | None = None  # (stamp, velocity) of the last accepted one
         self.last_step: OdometryStep | None = None
+        if self.learned is not None:
+            self.learned.reset()
 
     @property
     def last_pose(self) -> np.ndarray:
@@ -163,10 +170,15 @@ class RadarOdometry:
             elif ego.reason.startswith("velocity jumped") and self._doppler is not None:
                 # drop movers by the last accepted velocity instead
                 xyz = xyz[~dynamic_mask(xyz, rrv, self._doppler[1], cfg.doppler.dynamic_threshold_mps)]
+        if self.learned is not None:  # the network's step replaces the constant-velocity guess
+            delta_pred = self.learned.step(scan)  # identity for the first scan
         if ego is not None and ego.valid and dt > 0:
             delta_pred[:3, 3] = ego.velocity_mps * dt
         T_pred = self.last_pose @ delta_pred
         base = dict(stamp_ns=scan.stamp_ns, ego_velocity=ego, time_reset=time_reset)
+        if self.learned is not None and not cfg.model.refine:
+            return self._commit(OdometryStep(T_odom_radar=T_pred, status="learned", points_radar=xyz,
+                                             covariance=self.covariance.copy(), **base), dt)
 
         if len(xyz) < cfg.preprocess.min_points:
             msg = f"{len(xyz)} usable points < {cfg.preprocess.min_points}: skipped, pose from the motion model"

@@ -1,0 +1,226 @@
+"""Self-supervised training of the odometry network from bags (no labels: ground truth, where a validation bag
+has it, is only used to report t_rel / r_rel after each epoch).
+
+Sequences are cut into segments of `segment_length` scans (L_cm needs three steps); a batch holds
+`batch_size` segments; each segment runs step by step with the GRU state carried; augmentation by reversed
+segments and one random translation (+-1 m per axis) per segment. Adam, lr 1e-3, x0.9 per epoch. Checkpoints hold
+only tensors and plain types (`torch.load(..., weights_only=True)` reads them); `resume` continues one.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from super4dr_core.errors import ConfigError
+from super4dr_core.odometry.losses import LossConfig, SelfSupervisedObjective
+from super4dr_core.odometry.network import NetworkConfig, PreparedScan, RadarOdometryNet, batch_scans, prepare_scan
+
+__all__ = ["CHECKPOINT_VERSION", "TrainConfig", "Sequence", "load_checkpoint", "load_sequence", "train"]
+
+log = logging.getLogger(__name__)
+CHECKPOINT_VERSION = 1
+
+
+@dataclass
+class TrainConfig:
+    epochs: int = 20
+    batch_size: int = 8
+    segment_length: int = 5
+    segment_stride: int = 2
+    lr: float = 1e-3
+    lr_decay: float = 0.9
+    translation_aug_m: float = 1.0
+    reverse_prob: float = 0.5
+    seed: int = 0
+    threads: int = 0  # torch threads (0: torch's default)
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    losses: LossConfig = field(default_factory=LossConfig)
+
+    def validate(self) -> None:
+        if self.epochs < 1 or self.batch_size < 1 or self.segment_length < 2 or self.segment_stride < 1:
+            raise ConfigError("train: epochs, batch_size >= 1, segment_length >= 2, segment_stride >= 1")
+
+
+@dataclass
+class Sequence:
+    name: str
+    scans: list[PreparedScan]
+    gt: object | None = None  # Trajectory of the ground truth, only for validation
+
+
+def load_sequence(bag: str | Path, config: NetworkConfig, *, topic: str = "/radar/points",
+                  gt_topic: str | None = "/ground_truth/odom", seed: int = 0) -> Sequence:
+    """Prepare every scan of a bag (height filter, DBSCAN, FPS); the ground truth when the bag has it."""
+    from super4dr_core.io.bags import BagReader
+    from super4dr_core.types import Trajectory
+
+    rng = np.random.default_rng(seed)
+    with BagReader(bag) as reader:
+        scans = [prepare_scan(s.xyz, s.rrv, s.rcs, config, rng, s.stamp_ns) for s in reader.radar_scans(topic)]
+        gt = None
+        if gt_topic and gt_topic in {t.name for t in reader.topics()}:
+            gt = Trajectory(*reader.odometry(gt_topic))
+    return Sequence(Path(bag).name, scans, gt)
+
+
+def _segments(seqs: list[Sequence], length: int, stride: int) -> list[tuple[int, int]]:
+    return [(i, s) for i, seq in enumerate(seqs) for s in range(0, len(seq.scans) - length + 1, stride)]
+
+
+def _augment(frames: list[PreparedScan], rng: np.random.Generator, cfg: TrainConfig) -> list[PreparedScan]:
+    if rng.random() < cfg.reverse_prob:
+        frames = frames[::-1]
+    shift = rng.uniform(-cfg.translation_aug_m, cfg.translation_aug_m, 3).astype(np.float32)
+    return [PreparedScan(f.xyz + shift, f.features, f.labels, f.stamp_ns) for f in frames]
+
+
+def run_segment_batch(net: RadarOdometryNet, objective: SelfSupervisedObjective, batch: list[list[PreparedScan]],
+                      epoch: int) -> tuple[torch.Tensor, dict[str, float]]:
+    """Loss of a batch of segments (each a list of scans in time order), GRU carried along each segment."""
+    L = len(batch[0])
+    frames = [batch_scans([seg[k] for seg in batch]) for k in range(L)]
+    hidden = None
+    total = torch.zeros(())
+    sums: dict[str, float] = {}
+    Rs, ts = [], []
+    for k in range(1, L):
+        src, tgt = frames[k], frames[k - 1]
+        out = net(src, tgt, hidden)
+        hidden = out.hidden
+        loss, terms = objective.pair(out.R, out.t, src[0], tgt[0], out.features_source, out.features_target,
+                                     src[2], tgt[2])
+        total = total + loss / (L - 1)
+        for name, v in terms.items():
+            sums[name] = sums.get(name, 0.0) + v / (L - 1)
+        Rs.append(out.R)
+        ts.append(out.t)
+    cm, cm_terms = objective.segment(Rs, ts, epoch)
+    sums.update(cm_terms)
+    return total + cm, sums
+
+
+@torch.no_grad()
+def infer_sequence(net: RadarOdometryNet, scans: list[PreparedScan]) -> np.ndarray:
+    """Poses (K, 4, 4) of a whole sequence, first = identity, GRU state carried."""
+    net.eval()
+    poses = [np.eye(4)]
+    hidden = None
+    for k in range(1, len(scans)):
+        out = net(batch_scans([scans[k]]), batch_scans([scans[k - 1]]), hidden)
+        hidden = out.hidden
+        step = np.eye(4)
+        step[:3, :3] = out.R[0].double().numpy()
+        step[:3, 3] = out.t[0].double().numpy()
+        poses.append(poses[-1] @ step)
+    return np.asarray(poses)
+
+
+def validate_sequences(net: RadarOdometryNet, seqs: list[Sequence]) -> dict[str, float]:
+    """Mean t_rel, r_rel over the sequences with ground truth."""
+    from super4dr_core.eval.trajectory import evaluate_odometry
+    from super4dr_core.types import Trajectory
+
+    t_rel, r_rel = [], []
+    for seq in seqs:
+        if seq.gt is None:
+            continue
+        est = Trajectory(np.array([s.stamp_ns for s in seq.scans], dtype=np.int64), infer_sequence(net, seq.scans))
+        m = evaluate_odometry(seq.gt, est)
+        t_rel.append(m.t_rel)
+        r_rel.append(m.r_rel)
+    return {"t_rel": float(np.mean(t_rel)), "r_rel": float(np.mean(r_rel))} if t_rel else {}
+
+
+def _checkpoint(net, optimizer, scheduler, config: TrainConfig, epoch: int, history: list[dict]) -> dict:
+    from super4dr_core import __version__
+    from super4dr_core.config import to_dict
+
+    return {"version": CHECKPOINT_VERSION, "super4dr_version": __version__, "state_dict": net.state_dict(),
+            "network": to_dict(config.network), "train": to_dict(config), "epoch": epoch,
+            "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "history": history}
+
+
+def load_checkpoint(path: str | Path) -> tuple[RadarOdometryNet, dict]:
+    """The network of a checkpoint (eval mode) and the checkpoint dict; weights_only loading."""
+    from super4dr_core.config import from_dict
+    from super4dr_core.errors import OdometryError
+
+    try:
+        ckpt = torch.load(Path(path), map_location="cpu", weights_only=True)
+    except (OSError, RuntimeError, EOFError) as err:
+        raise OdometryError(f"cannot load model {path}: {err}") from err
+    if not isinstance(ckpt, dict) or ckpt.get("version") != CHECKPOINT_VERSION:
+        raise OdometryError(f"{path} is not a super4dr odometry checkpoint (version {CHECKPOINT_VERSION})")
+    net = RadarOdometryNet(from_dict(NetworkConfig, ckpt["network"]))
+    net.load_state_dict(ckpt["state_dict"])
+    net.eval()
+    return net, ckpt
+
+
+def train(train_seqs: list[Sequence], config: TrainConfig, out: str | Path, *, val_seqs: list[Sequence] = (),
+          resume: bool = False, progress: bool = False) -> list[dict]:
+    """Train and write the checkpoint to `out` after every epoch; returns the per-epoch history."""
+    from tqdm import tqdm
+
+    config.validate()
+    torch.manual_seed(config.seed)
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    rng = np.random.default_rng(config.seed)
+    net = RadarOdometryNet(config.network)
+    optimizer = torch.optim.Adam(net.parameters(), lr=config.lr)
+    scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=config.lr_decay)
+    objective = SelfSupervisedObjective(config.losses)
+    history: list[dict] = []
+    start = 0
+    out = Path(out)
+    if resume and out.exists():
+        ckpt = torch.load(out, map_location="cpu", weights_only=True)
+        net.load_state_dict(ckpt["state_dict"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        scheduler.load_state_dict(ckpt["scheduler"])
+        history, start = list(ckpt["history"]), int(ckpt["epoch"]) + 1
+        rng = np.random.default_rng([config.seed, start])
+        log.info("resuming %s at epoch %d", out, start)
+    segments = _segments(train_seqs, config.segment_length, config.segment_stride)
+    if not segments:
+        raise ConfigError(f"no training segments of {config.segment_length} scans in the given sequences")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    for epoch in range(start, config.epochs):
+        net.train()
+        order = rng.permutation(len(segments))
+        t0 = time.perf_counter()
+        sums: dict[str, float] = {}
+        n_batches = 0
+        bar = tqdm(range(0, len(order), config.batch_size), desc=f"epoch {epoch + 1}/{config.epochs}",
+                   unit="batch", disable=not progress)
+        for b0 in bar:
+            batch = []
+            for j in order[b0:b0 + config.batch_size]:
+                seq_i, s = segments[j]
+                batch.append(_augment(train_seqs[seq_i].scans[s:s + config.segment_length], rng, config))
+            loss, terms = run_segment_batch(net, objective, batch, epoch)
+            optimizer.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
+            optimizer.step()
+            terms["loss"] = float(loss.detach())
+            for k, v in terms.items():
+                sums[k] = sums.get(k, 0.0) + v
+            n_batches += 1
+            bar.set_postfix({k: f"{v / n_batches:.3f}" for k, v in sums.items()})
+        scheduler.step()
+        record = {"epoch": epoch, "seconds": time.perf_counter() - t0,
+                  **{k: v / max(n_batches, 1) for k, v in sums.items()}}
+        if val_seqs:
+            record.update({f"val_{k}": v for k, v in validate_sequences(net, list(val_seqs)).items()})
+        history.append(record)
+        log.info("epoch %d: %s", epoch, record)
+        torch.save(_checkpoint(net, optimizer, scheduler, config, epoch, history), out)
+    return history
