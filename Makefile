@@ -9,7 +9,7 @@ PROJECT_SOURCES := $(shell find super4dr_core super4dr_ros msg_adapters -name '*
 	$(wildcard config/* launch/* scripts/* resource/*) setup.py setup.cfg package.xml
 DATA ?= ../shared/data/vod_radar_xyz
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test bench bench-ablation clean
 setup: $(VENV)/.project-stamp
 
 $(VENV)/.deps-stamp: requirements.txt
@@ -32,6 +32,9 @@ test: setup
 
 bench: setup
 	$(ROSENV) && $(PY) bench/bench_odometry.py --data $(DATA) && $(PY) bench/bench_node_latency.py && $(PY) bench/bench_simulate.py
+
+bench-ablation: setup  # the loss ablation (trains 7 networks: about 50 min)
+	$(ROSENV) && $(PY) bench/bench_loss_ablation.py --data $(DATA)
 
 clean:
 	rm -rf $(VENV) out build *.egg-info

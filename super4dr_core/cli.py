@@ -132,7 +132,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if args.features:
         data["network"]["use_features"] = True
     config = from_dict(TrainConfig, data)
-    train_seqs = [load_sequence(b, config.network, topic=args.topic, gt_topic=None) for b in args.bag]
+    teacher = config.losses.teacher == "odometry"
+    train_seqs = [load_sequence(b, config.network, topic=args.topic, gt_topic=None, teacher=teacher)
+                  for b in args.bag]
     val_seqs = [load_sequence(b, config.network, topic=args.topic, gt_topic=args.gt_topic) for b in args.val_bag]
     history = train(train_seqs, config, args.out, val_seqs=val_seqs, resume=args.resume, progress=not args.quiet)
     print(json.dumps({"checkpoint": str(args.out), "epochs": len(history), "last": history[-1] if history else {}},

@@ -103,7 +103,7 @@ def test_teacher_guidance_selects_improving_teachers_and_pulls_toward_them():
     loss.backward()
     assert t.grad[0, 0] > 0  # pulls t toward the teacher (near 0)
     # the teacher's gradient is a stop-gradient L1 pull: sign(T - T_tg) where selected
-    R_tg, t_tg = L.teacher_pose(R, t, src, tgt, 5)
+    _, t_tg = L.teacher_pose(R, t, src, tgt, 5)
     assert torch.allclose(t.grad, torch.sign(t - t_tg).detach())
     # at the truth the teacher has nothing to add
     loss0, _ = L.teacher_guidance_loss(torch.eye(3, dtype=torch.float64).unsqueeze(0),

@@ -83,7 +83,7 @@ def tiny_checkpoint(tmp_path_factory):
 
 
 def test_training_writes_a_weights_only_checkpoint_and_resumes(tiny_checkpoint):
-    tmp, cfg, history = tiny_checkpoint
+    tmp, _, history = tiny_checkpoint
     assert len(history) == 1 and {"cd", "co", "tg", "ga", "fc", "cm", "loss", "val_t_rel"} <= set(history[0])
     ckpt = torch.load(tmp / "ckpt.pt", weights_only=True)
     assert ckpt["version"] == 1 and ckpt["network"]["n_points"] == 48 and ckpt["epoch"] == 0
@@ -96,7 +96,7 @@ def test_training_writes_a_weights_only_checkpoint_and_resumes(tiny_checkpoint):
 
 def test_learned_estimator_in_radar_odometry(tiny_checkpoint):
     tmp, _, _ = tiny_checkpoint
-    scans, truth = simple_world.scans(30, seed=3)
+    scans, _ = simple_world.scans(30, seed=3)
     for refine in (True, False):
         odo = RadarOdometry(from_dict(OdometryConfig, {"model": {"path": str(tmp / "ckpt.pt"), "refine": refine}}))
         poses, statuses = [], set()
@@ -123,3 +123,28 @@ def test_odometry_cli_with_a_model(tiny_checkpoint, tmp_path):
     r = run([exe("super4dr"), "odometry", str(tmp / "rec"), "--model", str(tmp / "missing.pt"), "--out",
              str(tmp_path / "x")])
     assert r.returncode == 2 and "cannot load model" in r.stderr
+
+
+def test_odometry_teacher_poses_follow_the_augmentation(tmp_path):
+    """With the geometric odometry as teacher, a reversed and shifted segment keeps teacher steps that map its
+    (shifted) points exactly as the original step maps the original points."""
+    from super4dr_core.geometry import make_pose
+    from super4dr_core.odometry.network import PreparedScan
+    from super4dr_core.odometry.train import _augment, _teacher_steps
+
+    rng = np.random.default_rng(0)
+    P0, P1 = np.eye(4), make_pose(np.array([[0.99500417, -0.09983342, 0], [0.09983342, 0.99500417, 0], [0, 0, 1]]),
+                                   [0.8, 0.1, 0.0])
+    x1 = rng.normal(0, 10, (16, 3)).astype(np.float32)
+    x0 = (x1 @ P1[:3, :3].T + P1[:3, 3]).astype(np.float32)  # the same points seen from frame 0
+    frames = [PreparedScan(x0, np.zeros((16, 0), np.float32), np.zeros(16, np.int64), 0, P0),
+              PreparedScan(x1, np.zeros((16, 0), np.float32), np.zeros(16, np.int64), 1, P1)]
+    cfg = TrainConfig(reverse_prob=1.0)
+    aug = _augment(frames, rng, cfg)  # reversed: frame 1 first
+    R, t = _teacher_steps([aug[0]], [aug[1]])
+    mapped = aug[1].xyz @ R[0].numpy().T + t[0].numpy()
+    assert np.allclose(mapped, aug[0].xyz, atol=1e-4)
+
+    simple_world.record(tmp_path / "rec", 20, seed=1, movers=0)
+    seq = load_sequence(tmp_path / "rec", from_dict(NetworkConfig, TINY), teacher=True)
+    assert np.allclose(seq.scans[0].teacher_pose, np.eye(4)) and seq.scans[-1].teacher_pose[0, 3] > 5.0

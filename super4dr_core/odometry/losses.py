@@ -145,10 +145,13 @@ def teacher_pose(R: torch.Tensor, t: torch.Tensor, src: torch.Tensor, tgt: torch
 
 
 def teacher_guidance_loss(R: torch.Tensor, t: torch.Tensor, src: torch.Tensor, tgt: torch.Tensor, *,
-                          sigma: float = 0.5, iterations: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+                          sigma: float = 0.5, iterations: int = 1,
+                          teacher: tuple[torch.Tensor, torch.Tensor] | None = None
+                          ) -> tuple[torch.Tensor, torch.Tensor]:
     """L_tg (Eq. 12-15): L1 to the teacher pose where the teacher aligns the GMMs better (mask M); returns
-    (loss, M (B,)) so that L_ga can take over where M = 0."""
-    R_tg, t_tg = teacher_pose(R, t, src, tgt, iterations)
+    (loss, M (B,)) so that L_ga can take over where M = 0. The teacher is the distance-weighted Kabsch refinement
+    of the prediction (the paper), or a given pose (`teacher`, e.g. from the geometric odometry of the sequence)."""
+    R_tg, t_tg = teacher if teacher is not None else teacher_pose(R, t, src, tgt, iterations)
     with torch.no_grad():
         g_pred = cauchy_schwarz_divergence(transform(R, t, src), tgt, sigma)
         g_tg = cauchy_schwarz_divergence(transform(R_tg, t_tg, src), tgt, sigma)
@@ -209,6 +212,10 @@ class LossConfig:
     sigma_gmm: float = 0.5
     tau: float = 0.1
     teacher_iterations: int = 1
+    # "kabsch": refine the prediction by one (or teacher_iterations) weighted Kabsch steps (the paper);
+    # "odometry": the step of the geometric scan-to-map odometry over the training sequence (a stronger
+    # geometric teacher; still no labels), where the sequences provide it
+    teacher: str = "kabsch"
     cm_weight: float = 1.0
     cm_decay: float = 0.9  # per epoch
     eps_rot: float = 0.01
@@ -225,7 +232,7 @@ class SelfSupervisedObjective:
     def _w(self, name: str) -> float:
         return float(self.config.weights.get(name, 1.0))
 
-    def pair(self, R, t, src, tgt, f_src, f_tgt, labels_src=None, labels_tgt=None
+    def pair(self, R, t, src, tgt, f_src, f_tgt, labels_src=None, labels_tgt=None, teacher=None
              ) -> tuple[torch.Tensor, dict[str, float]]:
         c = self.config
         moved = transform(R, t, src)
@@ -238,7 +245,8 @@ class SelfSupervisedObjective:
         M = torch.zeros(R.shape[0], dtype=R.dtype)
         if c.tg:
             terms["tg"], M = teacher_guidance_loss(R, t, src, tgt, sigma=c.sigma_gmm,
-                                                   iterations=c.teacher_iterations)
+                                                   iterations=c.teacher_iterations,
+                                                   teacher=teacher if c.teacher == "odometry" else None)
         if c.ga:
             g = cauchy_schwarz_divergence(moved, tgt, c.sigma_gmm)
             terms["ga"] = ((1.0 - M) * g).mean() if c.tg else g.mean()

@@ -60,6 +60,7 @@ class PreparedScan:
     features: np.ndarray
     labels: np.ndarray
     stamp_ns: int = 0
+    teacher_pose: np.ndarray | None = None  # T_odom_radar of a geometric odometry (training only)
 
 
 def farthest_point_sampling(xyz: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:

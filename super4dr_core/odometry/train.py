@@ -21,7 +21,7 @@ from super4dr_core.errors import ConfigError
 from super4dr_core.odometry.losses import LossConfig, SelfSupervisedObjective
 from super4dr_core.odometry.network import NetworkConfig, PreparedScan, RadarOdometryNet, batch_scans, prepare_scan
 
-__all__ = ["CHECKPOINT_VERSION", "TrainConfig", "Sequence", "load_checkpoint", "load_sequence", "train"]
+__all__ = ["CHECKPOINT_VERSION", "Sequence", "TrainConfig", "load_checkpoint", "load_sequence", "train"]
 
 log = logging.getLogger(__name__)
 CHECKPOINT_VERSION = 1
@@ -55,14 +55,22 @@ class Sequence:
 
 
 def load_sequence(bag: str | Path, config: NetworkConfig, *, topic: str = "/radar/points",
-                  gt_topic: str | None = "/ground_truth/odom", seed: int = 0) -> Sequence:
-    """Prepare every scan of a bag (height filter, DBSCAN, FPS); the ground truth when the bag has it."""
+                  gt_topic: str | None = "/ground_truth/odom", seed: int = 0, teacher: bool = False) -> Sequence:
+    """Prepare every scan of a bag (height filter, DBSCAN, FPS); the ground truth when the bag has it (for
+    validation only); with `teacher`, the geometric odometry's pose of every scan (for L_tg, no labels)."""
     from super4dr_core.io.bags import BagReader
+    from super4dr_core.odometry.estimator import RadarOdometry
     from super4dr_core.types import Trajectory
 
     rng = np.random.default_rng(seed)
+    odometry = RadarOdometry() if teacher else None
+    scans = []
     with BagReader(bag) as reader:
-        scans = [prepare_scan(s.xyz, s.rrv, s.rcs, config, rng, s.stamp_ns) for s in reader.radar_scans(topic)]
+        for s in reader.radar_scans(topic):
+            p = prepare_scan(s.xyz, s.rrv, s.rcs, config, rng, s.stamp_ns)
+            if odometry is not None:
+                p.teacher_pose = odometry.register_scan(s)
+            scans.append(p)
         gt = None
         if gt_topic and gt_topic in {t.name for t in reader.topics()}:
             gt = Trajectory(*reader.odometry(gt_topic))
@@ -77,7 +85,20 @@ def _augment(frames: list[PreparedScan], rng: np.random.Generator, cfg: TrainCon
     if rng.random() < cfg.reverse_prob:
         frames = frames[::-1]
     shift = rng.uniform(-cfg.translation_aug_m, cfg.translation_aug_m, 3).astype(np.float32)
-    return [PreparedScan(f.xyz + shift, f.features, f.labels, f.stamp_ns) for f in frames]
+    # points x + shift in every frame = every frame moved by -shift: teacher poses P Tr(-shift)
+    back = np.eye(4)
+    back[:3, 3] = -shift
+    return [PreparedScan(f.xyz + shift, f.features, f.labels, f.stamp_ns,
+                         None if f.teacher_pose is None else f.teacher_pose @ back) for f in frames]
+
+
+def _teacher_steps(prev: list[PreparedScan], cur: list[PreparedScan]) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """(R, t) of the teacher's step T_prev_cur for a batch, when every frame has a teacher pose."""
+    if any(p.teacher_pose is None for p in prev + cur):
+        return None
+    steps = np.stack([np.linalg.inv(a.teacher_pose) @ b.teacher_pose for a, b in zip(prev, cur)])
+    return (torch.as_tensor(steps[:, :3, :3], dtype=torch.float32),
+            torch.as_tensor(steps[:, :3, 3], dtype=torch.float32))
 
 
 def run_segment_batch(net: RadarOdometryNet, objective: SelfSupervisedObjective, batch: list[list[PreparedScan]],
@@ -93,8 +114,9 @@ def run_segment_batch(net: RadarOdometryNet, objective: SelfSupervisedObjective,
         src, tgt = frames[k], frames[k - 1]
         out = net(src, tgt, hidden)
         hidden = out.hidden
+        teacher = _teacher_steps([seg[k - 1] for seg in batch], [seg[k] for seg in batch])
         loss, terms = objective.pair(out.R, out.t, src[0], tgt[0], out.features_source, out.features_target,
-                                     src[2], tgt[2])
+                                     src[2], tgt[2], teacher)
         total = total + loss / (L - 1)
         for name, v in terms.items():
             sums[name] = sums.get(name, 0.0) + v / (L - 1)

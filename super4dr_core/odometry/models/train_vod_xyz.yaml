@@ -1,5 +1,5 @@
-# Training config of the shipped checkpoint vod_xyz.pt (super4dr train --config this file ...); see MODEL_CARD.md.
-epochs: 35
+# Training config for a VoD checkpoint (super4dr train --config this file --bag ...); none is shipped yet.
+epochs: 20
 batch_size: 8
 segment_length: 5
 segment_stride: 2
@@ -15,4 +15,4 @@ network:
   use_clusters: true
   width: 32
 losses:
-  teacher_iterations: 3
+  teacher: odometry     # L_tg from the geometric scan-to-map odometry of each training bag (no labels)
