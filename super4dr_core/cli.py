@@ -82,27 +82,24 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _config_with(cls, path: str | None, overrides: dict):
+    """Config `cls` from a YAML file (or defaults) with the given dotted keys replaced (None: keep)."""
+    from super4dr_core.config import flatten, from_dict, load_yaml, to_dict, unflatten
+
+    data = flatten(to_dict(load_yaml(cls, path) if path else cls()))
+    data.update({k: v for k, v in overrides.items() if v is not None})
+    return from_dict(cls, unflatten(data))
+
+
 def _sim_config(args: argparse.Namespace):
-    from super4dr_core.config import from_dict, load_yaml, to_dict
     from super4dr_core.sim.config import SimConfig
 
-    base = load_yaml(SimConfig, args.config) if args.config else SimConfig()
-    data = to_dict(base)
-    for key, value in (("scene", args.scene), ("seed", args.seed), ("seconds", args.seconds)):
-        if value is not None:
-            data[key] = value
-    overrides = {("radar", "points_per_scan"): args.radar_points, ("camera", "width"): args.width,
-                 ("camera", "height"): args.height, ("camera", "rate_hz"): args.camera_rate,
-                 ("camera", "mode"): args.camera_mode, ("camera", "fog_visibility_m"): args.fog,
-                 ("trajectory", "platform"): args.platform}
-    for (section, key), value in overrides.items():
-        if value is not None:
-            data[section][key] = value
-    if args.night:
-        data["camera"]["night"] = True
-    if args.no_camera:
-        data["camera"]["enabled"] = False
-    return from_dict(SimConfig, data)
+    return _config_with(SimConfig, args.config, {
+        "scene": args.scene, "seed": args.seed, "seconds": args.seconds,
+        "radar.points_per_scan": args.radar_points, "camera.width": args.width, "camera.height": args.height,
+        "camera.rate_hz": args.camera_rate, "camera.mode": args.camera_mode, "camera.fog_visibility_m": args.fog,
+        "camera.night": True if args.night else None, "camera.enabled": False if args.no_camera else None,
+        "trajectory.platform": args.platform})
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
@@ -118,20 +115,12 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_train(args: argparse.Namespace) -> int:
     import logging
 
-    from super4dr_core.config import from_dict, load_yaml, to_dict
     from super4dr_core.odometry.train import TrainConfig, load_sequence, train
 
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    config = load_yaml(TrainConfig, args.config) if args.config else TrainConfig()
-    data = to_dict(config)
-    for key in ("epochs", "batch_size", "seed", "threads"):
-        if getattr(args, key) is not None:
-            data[key] = getattr(args, key)
-    if args.points is not None:
-        data["network"]["n_points"] = args.points
-    if args.features:
-        data["network"]["use_features"] = True
-    config = from_dict(TrainConfig, data)
+    config = _config_with(TrainConfig, args.config, {
+        "epochs": args.epochs, "batch_size": args.batch_size, "seed": args.seed, "threads": args.threads,
+        "network.n_points": args.points, "network.use_features": True if args.features else None})
     teacher = config.losses.teacher == "odometry"
     train_seqs = [load_sequence(b, config.network, topic=args.topic, gt_topic=None, teacher=teacher)
                   for b in args.bag]

@@ -124,27 +124,28 @@ class RadarOdometry:
         return out, ""
 
     def _checked_velocity(self, ego: EgoVelocity, xyz: np.ndarray, rrv: np.ndarray, stamp_ns: int
-                          ) -> EgoVelocity:
+                          ) -> tuple[EgoVelocity, bool]:
         """Guard against a large mover outvoting the static scene: a velocity that jumps away from the last
         accepted one faster than a platform accelerates is re-estimated from the points that agree with the
-        last one; without such a solution it is rejected (trusted again after max_rejections in a row)."""
+        last one; without such a solution it is rejected (trusted again after max_rejections in a row).
+        Returns the velocity and whether the guard rejected it."""
         cfg = self.config.doppler
         if not ego.valid or self._doppler is None:
-            return self._accept(ego, stamp_ns)
+            return self._accept(ego, stamp_ns), False
         dt = max((stamp_ns - self._doppler[0]) * 1e-9, 0.0)
         limit = cfg.max_acceleration_mps2 * dt + 1.0
         jump = float(np.linalg.norm(ego.velocity_mps - self._doppler[1]))
         if jump <= limit or self._rejections >= cfg.max_rejections:
-            return self._accept(ego, stamp_ns)
+            return self._accept(ego, stamp_ns), False
         agree = ~dynamic_mask(xyz, rrv, self._doppler[1], limit)
         if np.count_nonzero(agree) >= cfg.min_inliers:
             guided = estimate_ego_velocity(xyz[agree], rrv[agree], cfg)
             if guided.valid and np.linalg.norm(guided.velocity_mps - self._doppler[1]) <= limit:
                 inliers = np.zeros(len(xyz), dtype=bool)
                 inliers[np.flatnonzero(agree)[guided.inliers]] = True
-                return self._accept(replace(guided, inliers=inliers), stamp_ns)
+                return self._accept(replace(guided, inliers=inliers), stamp_ns), False
         self._rejections += 1
-        return replace(ego, valid=False, reason=f"velocity jumped by {jump:.1f} m/s from the last accepted")
+        return replace(ego, valid=False, reason=f"velocity jumped by {jump:.1f} m/s from the last accepted"), True
 
     def _accept(self, ego: EgoVelocity, stamp_ns: int) -> EgoVelocity:
         if ego.valid:
@@ -164,12 +165,12 @@ class RadarOdometry:
         delta_pred, dt = self._predict(scan.stamp_ns)
         if cfg.doppler.enabled and scan.rrv is not None and len(xyz) >= 3:
             rrv = scan.rrv[keep]
-            ego = self._checked_velocity(estimate_ego_velocity(xyz, rrv, cfg.doppler), xyz, rrv, scan.stamp_ns)
-            if ego.valid:
-                xyz = xyz[~dynamic_mask(xyz, rrv, ego.velocity_mps, cfg.doppler.dynamic_threshold_mps)]
-            elif ego.reason.startswith("velocity jumped") and self._doppler is not None:
-                # drop movers by the last accepted velocity instead
-                xyz = xyz[~dynamic_mask(xyz, rrv, self._doppler[1], cfg.doppler.dynamic_threshold_mps)]
+            ego, rejected = self._checked_velocity(estimate_ego_velocity(xyz, rrv, cfg.doppler), xyz, rrv,
+                                                   scan.stamp_ns)
+            # movers dropped by this velocity, or by the last accepted one when the guard rejected this one
+            reference = ego.velocity_mps if ego.valid else self._doppler[1] if rejected else None
+            if reference is not None:
+                xyz = xyz[~dynamic_mask(xyz, rrv, reference, cfg.doppler.dynamic_threshold_mps)]
         if self.learned is not None:  # the network's step replaces the constant-velocity guess
             delta_pred = self.learned.step(scan)  # identity for the first scan
         if ego is not None and ego.valid and dt > 0:

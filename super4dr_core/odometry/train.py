@@ -168,9 +168,8 @@ def _checkpoint(net, optimizer, scheduler, config: TrainConfig, epoch: int, hist
             "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "history": history}
 
 
-def load_checkpoint(path: str | Path) -> tuple[RadarOdometryNet, dict]:
-    """The network of a checkpoint (eval mode) and the checkpoint dict; weights_only loading."""
-    from super4dr_core.config import from_dict
+def _read_checkpoint(path: str | Path) -> dict:
+    """A checkpoint dict, loaded weights_only and checked; OdometryError otherwise."""
     from super4dr_core.errors import OdometryError
 
     try:
@@ -179,6 +178,14 @@ def load_checkpoint(path: str | Path) -> tuple[RadarOdometryNet, dict]:
         raise OdometryError(f"cannot load model {path}: {err}") from err
     if not isinstance(ckpt, dict) or ckpt.get("version") != CHECKPOINT_VERSION:
         raise OdometryError(f"{path} is not a super4dr odometry checkpoint (version {CHECKPOINT_VERSION})")
+    return ckpt
+
+
+def load_checkpoint(path: str | Path) -> tuple[RadarOdometryNet, dict]:
+    """The network of a checkpoint (eval mode) and the checkpoint dict; weights_only loading."""
+    from super4dr_core.config import from_dict
+
+    ckpt = _read_checkpoint(path)
     net = RadarOdometryNet(from_dict(NetworkConfig, ckpt["network"]))
     net.load_state_dict(ckpt["state_dict"])
     net.eval()
@@ -203,7 +210,7 @@ def train(train_seqs: list[Sequence], config: TrainConfig, out: str | Path, *, v
     start = 0
     out = Path(out)
     if resume and out.exists():
-        ckpt = torch.load(out, map_location="cpu", weights_only=True)
+        ckpt = _read_checkpoint(out)
         net.load_state_dict(ckpt["state_dict"])
         optimizer.load_state_dict(ckpt["optimizer"])
         scheduler.load_state_dict(ckpt["scheduler"])

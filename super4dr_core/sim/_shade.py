@@ -97,7 +97,7 @@ def _ground(px, py, roads, lots, slot_w):
 
 
 @njit(cache=True)
-def _facade(mat, lx, ly, lz, nlx, nly, nz, hx, hy, hz, cr, cg, cb):
+def _facade(mat, lx, ly, lz, nlx, nz, hz, cr, cg, cb):
     """Building/wall colour at local point (lx, ly, lz from the box centre, z measured from the ground)."""
     if nz > 0.5:  # roof
         v = 0.45 + 0.15 * _noise(lx, ly, 9.0)
@@ -127,14 +127,13 @@ def _facade(mat, lx, ly, lz, nlx, nly, nz, hx, hy, hz, cr, cg, cb):
 
 
 @njit(cache=True)
-def _albedo(p, hx, hy, hz, px, py, pz, nx, ny, nz, mat, cx, cy, cz, c, s, cr, cg, cb, roads, lots, slot_w):
-    if p == GROUND:
-        return _ground(px, py, roads, lots, slot_w)
+def _albedo(hz, px, py, pz, nx, ny, nz, mat, cx, cy, cz, c, s, cr, cg, cb):
+    """Colour of a primitive's surface (hz: its half height) at world point p with world normal n."""
     dx, dy = px - cx, py - cy
     lx, ly, lz = c * dx + s * dy, -s * dx + c * dy, pz - cz
     if mat == _BRICK or mat == _CONCRETE:
-        nlx, nly = c * nx + s * ny, -s * nx + c * ny
-        return _facade(mat, lx, ly, lz, nlx, nly, nz, hx, hy, hz, cr, cg, cb)
+        nlx = c * nx + s * ny
+        return _facade(mat, lx, ly, lz, nlx, nz, hz, cr, cg, cb)
     if mat == _FOLIAGE:
         n = _fbm(px * 2.5, py * 2.5, pz * 2.5)
         k = 0.55 + 0.9 * n * n
@@ -173,8 +172,8 @@ def _sky(dx, dy, dz, night):
 
 
 @njit(cache=True, parallel=True)
-def shade(t, hit, normal, point, dirs, forward, kind, center, cos_yaw, sin_yaw, half, material, color, temps,
-          roads, lots, slot_w, sun, night, fog_m, thermal, t_max):
+def shade(t, hit, normal, point, dirs, forward, center, cos_yaw, sin_yaw, half, material, color, temps,
+          roads, lots, slot_w, sun, night, fog_m, thermal):
     """RGB (H, W, 3) in [0, 1], or one thermal channel in K (H, W, 1), of a cast."""
     H, W = t.shape
     out = np.zeros((H, W, 1 if thermal else 3))
@@ -209,12 +208,10 @@ def shade(t, hit, normal, point, dirs, forward, kind, center, cos_yaw, sin_yaw, 
             px, py, pz = point[r, col, 0], point[r, col, 1], point[r, col, 2]
             nx, ny, nz = normal[r, col, 0], normal[r, col, 1], normal[r, col, 2]
             if p == GROUND:
-                ar, ag, ab = _albedo(p, 0.0, 0.0, 0.0, px, py, pz, nx, ny, nz, 0, 0.0, 0.0, 0.0, 1.0, 0.0,
-                                     0.0, 0.0, 0.0, roads, lots, slot_w)
+                ar, ag, ab = _ground(px, py, roads, lots, slot_w)
             else:
-                ar, ag, ab = _albedo(p, half[p, 0], half[p, 1], half[p, 2], px, py, pz, nx, ny, nz, material[p],
-                                     center[p, 0], center[p, 1], center[p, 2], cos_yaw[p], sin_yaw[p],
-                                     color[p, 0], color[p, 1], color[p, 2], roads, lots, slot_w)
+                ar, ag, ab = _albedo(half[p, 2], px, py, pz, nx, ny, nz, material[p], center[p, 0], center[p, 1],
+                                     center[p, 2], cos_yaw[p], sin_yaw[p], color[p, 0], color[p, 1], color[p, 2])
             if night:  # headlights from the platform, falling off with distance
                 cos_a = dx * forward[0] + dy * forward[1] + dz * forward[2]
                 beam = max(cos_a, 0.0) ** 12

@@ -55,11 +55,11 @@ class CameraModel:
         c = self.config
         hits = cast(T_world_camera, self.grid, prims, c.max_depth_m, dirs_sensor=self._dirs)
         forward = T_world_camera[:3, 2].copy()
-        out = _shade.shade(hits.t, hits.index, hits.normal, hits.point, hits.direction, forward, prims.kind,
+        out = _shade.shade(hits.t, hits.index, hits.normal, hits.point, hits.direction, forward,
                            np.ascontiguousarray(prims.center), np.cos(prims.yaw), np.sin(prims.yaw),
                            np.ascontiguousarray(prims.half), prims.material, np.ascontiguousarray(prims.color),
-                           _TEMPS, roads.segment_table(), roads.lot_table(), roads.slot_width_m, _SUN, c.night,
-                           float(c.fog_visibility_m), c.mode == "thermal", c.max_depth_m)
+                           _TEMPS, roads.segment_table, roads.lot_table, roads.slot_width_m, _SUN, c.night,
+                           float(c.fog_visibility_m), c.mode == "thermal")
         if c.mode == "thermal":
             lo, hi = THERMAL_RANGE_K
             img = (out[..., 0] - lo) / (hi - lo)

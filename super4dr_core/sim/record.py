@@ -80,8 +80,8 @@ def record(config: SimConfig, out: str | Path, *, progress: bool = False) -> Rec
         raise BagError(f"output recording already exists: {out}")
     sim = Simulator(config)
     gt = sim.ground_truth()
-    events = sorted([(sim.stamp_ns(t), 0, k) for k, t in enumerate(sim.radar_times)]
-                    + [(sim.stamp_ns(t), 1, k) for k, t in enumerate(sim.camera_times)])
+    events = sorted([(int(s), 0, k) for k, s in enumerate(sim.radar_stamps_ns)]
+                    + [(int(s), 1, k) for k, s in enumerate(sim.camera_stamps_ns)])
     K = sim.camera.K
     intr = CameraIntrinsics(width=config.camera.width, height=config.camera.height, K=K, D=np.zeros(5),
                             distortion_model="plumb_bob", P=np.hstack([K, np.zeros((3, 1))]), frame_id="camera")

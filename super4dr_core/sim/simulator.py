@@ -57,6 +57,8 @@ class Simulator:
         self.radar_times = np.arange(0.0, c.seconds - 1e-9, 1.0 / c.radar.rate_hz)
         self.camera_times = (np.arange(0.0, c.seconds - 1e-9, 1.0 / c.camera.rate_hz) if c.camera.enabled
                              else np.zeros(0))
+        self.radar_stamps_ns = np.array([self.stamp_ns(t) for t in self.radar_times], dtype=np.int64)
+        self.camera_stamps_ns = np.array([self.stamp_ns(t) for t in self.camera_times], dtype=np.int64)
 
     def _rng(self, stream: int, k: int) -> np.random.Generator:
         return np.random.default_rng([self.config.seed, stream, k])
@@ -75,20 +77,19 @@ class Simulator:
         t = float(self.radar_times[k])
         T_world_radar = self.T_world_base(t) @ self.T_base_radar
         v, _ = self.motion.frame_velocity(t, self.T_base_radar)
-        return self.radar.scan(self.stamp_ns(t), "radar", T_world_radar, v, self.world.primitives(t),
+        return self.radar.scan(int(self.radar_stamps_ns[k]), "radar", T_world_radar, v, self.world.primitives(t),
                                self._rng(_RADAR, k))
 
     def camera_frame(self, k: int) -> CameraFrame:
         t = float(self.camera_times[k])
         T_world_camera = self.T_world_base(t) @ self.T_base_camera
-        return self.camera.render(self.stamp_ns(t), T_world_camera, self.world.primitives(t), self.world.roads,
+        return self.camera.render(int(self.camera_stamps_ns[k]), T_world_camera, self.world.primitives(t), self.world.roads,
                                   self._rng(_CAMERA, k))
 
     def ground_truth(self, times: np.ndarray | None = None) -> Trajectory:
         """T_odom_base at `times` (s from the start; default: every radar and camera instant), with stamps."""
         if times is None:  # on the stamps (ns) so that coinciding radar and camera instants appear once
-            stamps = np.union1d(np.array([self.stamp_ns(t) for t in self.radar_times], dtype=np.int64),
-                                np.array([self.stamp_ns(t) for t in self.camera_times], dtype=np.int64))
+            stamps = np.union1d(self.radar_stamps_ns, self.camera_stamps_ns)
             times = (stamps - self.start_ns) * 1e-9
         else:
             times = np.asarray(times, dtype=np.float64)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import IntEnum
+from functools import cached_property
 
 import numpy as np
 
@@ -164,6 +165,7 @@ class Roads:
     lots: list[tuple[float, float, float, float, float, float, float]] = field(default_factory=list)
     slot_width_m: float = 2.6
 
+    @cached_property
     def segment_table(self) -> np.ndarray:
         """(S, 7): x0, y0, x1, y1, half width, arc length at start, road index (what the shader reads)."""
         rows = []
@@ -172,6 +174,7 @@ class Roads:
             rows.append(np.hstack([seg, np.full((len(seg), 1), half), s0[:, None], np.full((len(seg), 1), i)]))
         return np.vstack(rows) if rows else np.zeros((0, 7))
 
+    @cached_property
     def lot_table(self) -> np.ndarray:
         return np.asarray(self.lots, dtype=np.float64).reshape(-1, 7)
 
@@ -192,9 +195,6 @@ class World:
         if not dynamic or not self.movers:
             return self.static
         return Primitives.concat([self.static] + [m.primitives(t) for m in self.movers])
-
-    def mover_object_ids(self) -> np.ndarray:
-        return np.unique(np.concatenate([m.local.object_id for m in self.movers])) if self.movers else np.zeros(0, int)
 
 
 class WorldBuilder:
