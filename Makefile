@@ -9,7 +9,7 @@ PROJECT_SOURCES := $(shell find super4dr_core super4dr_ros msg_adapters -name '*
 	$(wildcard config/* launch/* scripts/* resource/*) setup.py setup.cfg package.xml
 DATA ?= ../shared/data/vod_radar_xyz
 
-.PHONY: setup demo test bench bench-ablation clean
+.PHONY: setup demo test bench bench-ablation bench-mapping-convergence bench-mapping-ablation clean
 setup: $(VENV)/.project-stamp
 
 $(VENV)/.deps-stamp: requirements.txt
@@ -31,10 +31,17 @@ test: setup
 	$(ROSENV) && $(PY) -m pytest -q test
 
 bench: setup
-	$(ROSENV) && $(PY) bench/bench_odometry.py --data $(DATA) && $(PY) bench/bench_node_latency.py && $(PY) bench/bench_simulate.py
+	$(ROSENV) && $(PY) bench/bench_odometry.py --data $(DATA) && $(PY) bench/bench_node_latency.py && $(PY) bench/bench_simulate.py \
+		&& $(PY) bench/bench_mapping.py --speed --quality
 
 bench-ablation: setup  # the loss ablation (trains 7 networks: about 50 min)
 	$(ROSENV) && $(PY) bench/bench_loss_ablation.py --data $(DATA)
+
+bench-mapping-convergence: setup  # a 50-view, 50k-gaussian run and a 4x longer one (about 45 min)
+	$(ROSENV) && $(PY) bench/bench_mapping.py --convergence
+
+bench-mapping-ablation: setup  # the paper's module ablation on the simulated street (7 runs, about 40 min)
+	$(ROSENV) && $(PY) bench/bench_mapping.py --ablation
 
 clean:
 	rm -rf $(VENV) out build *.egg-info

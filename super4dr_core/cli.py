@@ -1,4 +1,4 @@
-"""`super4dr` command line: odometry, eval, replay, topics, simulate. Heavy imports are deferred into each command."""
+"""`super4dr` command line: odometry, eval, replay, topics, simulate, train, optimize (heavy imports deferred)."""
 
 from __future__ import annotations
 
@@ -131,6 +131,59 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def load_mapping_input(source: str | Path, *, poses: str = "odometry", every: int = 1, max_keyframes: int = 0,
+                       progress: bool = False):
+    """A recording (rosbag2 folder), or an LLFF scene (poses_bounds.npy + COLMAP sparse/0)."""
+    from super4dr_core.mapping.inputs import load_llff, load_recording
+
+    src = Path(source)
+    if (src / "poses_bounds.npy").exists():
+        return load_llff(src)
+    return load_recording(src, poses=poses, every=every, max_keyframes=max_keyframes, progress=progress)
+
+
+def _cmd_optimize(args: argparse.Namespace) -> int:
+    import logging
+
+    from tqdm import tqdm
+
+    from super4dr_core.mapping.config import MapOptimizerConfig
+    from super4dr_core.mapping.run import ablation, format_ablation, optimize_and_export
+
+    logging.basicConfig(level=logging.INFO if not args.quiet else logging.WARNING, format="%(message)s")
+    config = _config_with(MapOptimizerConfig, args.config, {
+        "iterations": args.iterations, "backend": args.backend, "strategy": args.strategy, "width": args.width,
+        "seed": args.seed, "threads": args.threads})
+    inp = load_mapping_input(args.bag, poses=args.poses, every=args.every, max_keyframes=args.max_keyframes,
+                             progress=not args.quiet)
+
+    def bar(desc: str):
+        if args.quiet:
+            return None
+        pbar = tqdm(total=config.iterations, desc=desc, unit="it")
+
+        def update(p) -> None:
+            pbar.n = p.iteration
+            pbar.set_postfix(loss=f"{p.loss:.3f}", psnr=f"{p.psnr:.1f}", gaussians=p.gaussians,
+                             its=f"{p.its_per_s:.1f}/s")
+            pbar.refresh()
+            if p.iteration >= p.iterations:
+                pbar.close()
+        return update
+
+    out = Path(args.out)
+    if args.ablation:
+        rows = ablation(inp, config, out, progress_factory=bar)
+        table = format_ablation(rows)
+        (out / "ablation.md").write_text(f"# Module ablation on {inp.source}\n\n{table}\n")
+        (out / "ablation.json").write_text(json.dumps(rows, indent=2))
+        print(table)
+        return 0
+    metrics = optimize_and_export(inp, config, out, progress=bar(f"optimize ({config.strategy})"))
+    print(json.dumps({k: v for k, v in metrics.items() if k not in ("events",)}, indent=2))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="super4dr", description="Super4DR: 4D radar odometry and mapping tools.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -197,6 +250,24 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--resume", action="store_true", help="continue the checkpoint at --out")
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.set_defaults(func=_cmd_train)
+
+    op = sub.add_parser("optimize", help="densify a radar map with posed images by gaussian splatting (Sec. IV)")
+    op.add_argument("--bag", required=True, help="recording (rosbag2 folder) or an LLFF scene folder")
+    op.add_argument("--out", required=True, type=Path, help="output folder (gaussians, dense map, renders, metrics)")
+    op.add_argument("--config", default=None, help="YAML MapOptimizerConfig")
+    op.add_argument("--iterations", type=int, default=None)
+    op.add_argument("--backend", choices=["numba", "torch", "gsplat"], default=None)
+    op.add_argument("--strategy", choices=["radar", "vanilla"], default=None)
+    op.add_argument("--width", type=int, default=None, help="render width in pixels (images are downscaled)")
+    op.add_argument("--poses", choices=["odometry", "ground_truth"], default="odometry",
+                    help="camera poses from the radar odometry (default) or the recording's ground truth")
+    op.add_argument("--every", type=int, default=1, help="use every n-th image as a keyframe")
+    op.add_argument("--max-keyframes", dest="max_keyframes", type=int, default=0, help="at most this many (0: all)")
+    op.add_argument("--seed", type=int, default=None)
+    op.add_argument("--threads", type=int, default=None)
+    op.add_argument("--ablation", action="store_true", help="the module-by-module table (7 runs) instead of one run")
+    op.add_argument("--quiet", action="store_true", help="no progress bar")
+    op.set_defaults(func=_cmd_optimize)
 
     t = sub.add_parser("topics", help="list the topics of a recording with types and counts")
     t.add_argument("bag")

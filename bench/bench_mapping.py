@@ -1,0 +1,158 @@
+"""Benchmark of the map optimizer: RadarGrowth vs Vanilla3DGS, speed at 50k gaussians, convergence.
+
+    python bench/bench_mapping.py [--iterations 1000] [--quality] [--speed] [--convergence] [--out out/bench]
+
+--quality      RadarGrowth vs Vanilla3DGS with equal iterations, initialization and seed, on the simulated street
+               (the demo recording: 30 s, every 3rd image, ground-truth poses, every 8th keyframe held out) and on
+               LLFF fern (the SfM cloud thinned to 3% + noise as the initial map, the full cloud as reference).
+               Targets: F-score >= 1.5x, Chamfer <= 0.75x, held-out PSNR >= +2 dB.
+--speed        iterations/s of the optimizer loop at 160x120 with 50k gaussians (numba), peak memory.
+               Target: >= 4 it/s, <= 4 GB.
+--ablation     the paper's module table on the simulated street (baseline, then each module added in turn).
+--convergence  a 50k-gaussian, 50-view optimization (time; target <= 10 min) and a 4x longer one (PSNR within 1 dB).
+With no selection, --quality and --speed run. Results: out/bench/mapping_*.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from super4dr_core.config import from_dict  # noqa: E402
+from super4dr_core.mapping.config import MapOptimizerConfig  # noqa: E402
+from super4dr_core.mapping.inputs import load_llff, load_recording  # noqa: E402
+from super4dr_core.mapping.optimizer import MapOptimizer  # noqa: E402
+from super4dr_core.mapping.run import evaluate  # noqa: E402
+
+FERN = Path(__file__).resolve().parents[2] / "shared" / "data" / "llff_fern" / "data" / "nerf_llff_data" / "fern"
+
+
+def street_input():
+    from super4dr_core.sim.config import SimConfig
+    from super4dr_core.sim.record import cached_recording
+
+    rec, _ = cached_recording("out/demo/cache", from_dict(SimConfig, {}), progress=True)
+    return load_recording(rec, poses="ground_truth", every=3)
+
+
+def run(inp, overrides: dict) -> dict:
+    cfg = from_dict(MapOptimizerConfig, overrides)
+    opt = MapOptimizer(cfg)
+    res = opt.run(inp.points, inp.keyframes)
+    m = evaluate(res, inp, opt)
+    print(f"  {overrides.get('strategy', 'radar'):8s} F {m.get('map_optimized', {}).get('fscore', float('nan')):.3f} "
+          f"CD {m.get('map_optimized', {}).get('chamfer_m', float('nan')):.3f} PSNR {m.get('test_psnr_db', 0):.2f} "
+          f"gaussians {m['gaussians']} {m['timings']['its_per_s']:.2f} it/s", flush=True)
+    return m
+
+
+def quality(iterations: int) -> dict:
+    scenes = {"street": (street_input, {}), "fern": (lambda: load_llff(FERN), {"up": [0.0, -1.0, 0.0]})}
+    out = {}
+    for name, (load, extra) in scenes.items():
+        if name == "fern" and not FERN.exists():
+            print("fern: skipped (../shared/data/llff_fern absent)")
+            continue
+        inp = load()
+        print(f"{name}: {len(inp.points)} map points, {len(inp.keyframes)} keyframes", flush=True)
+        rows = {s: run(inp, {"iterations": iterations, "strategy": s, **extra}) for s in ("vanilla", "radar")}
+        v, r = rows["vanilla"], rows["radar"]
+        out[name] = {
+            "vanilla": v, "radar": r, "raw": v.get("map_raw"),
+            "fscore_ratio": r["map_optimized"]["fscore"] / max(v["map_optimized"]["fscore"], 1e-9),
+            "chamfer_ratio": r["map_optimized"]["chamfer_m"] / max(v["map_optimized"]["chamfer_m"], 1e-9),
+            "psnr_gain_db": r["test_psnr_db"] - v["test_psnr_db"],
+        }
+        print(f"{name}: F-score x{out[name]['fscore_ratio']:.2f} (>= 1.5), Chamfer x{out[name]['chamfer_ratio']:.2f} "
+              f"(<= 0.75), PSNR {out[name]['psnr_gain_db']:+.2f} dB (>= +2)", flush=True)
+    return out
+
+
+def fifty_k(inp, n: int = 50_000, seed: int = 0) -> np.ndarray:
+    """The map's points, jittered copies up to n (a map the size of a densified one)."""
+    rng = np.random.default_rng(seed)
+    pts = inp.points
+    extra = pts[rng.integers(0, len(pts), n - len(pts))] + rng.normal(0, 0.1, (n - len(pts), 3))
+    return np.vstack([pts, extra])[:n]
+
+
+def speed(iterations: int = 60) -> dict:
+    inp = street_input()
+    pts = fifty_k(inp)
+    cfg = from_dict(MapOptimizerConfig, {"iterations": iterations, "strategy": "vanilla",
+                                         "densify": {"refine_start_iter": 10**9}})
+    opt = MapOptimizer(cfg)
+    opt.run(pts, inp.keyframes[:10])  # warm-up: numba compiles or loads its cache
+    res = opt.run(pts, inp.keyframes)
+    its = res.timings["its_per_s"]
+    peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+    radar = from_dict(MapOptimizerConfig, {"iterations": iterations, "densify": {"refine_start_iter": 10**9}})
+    res_r = MapOptimizer(radar).run(pts, inp.keyframes)
+    out = {"gaussians": len(pts), "width": 160, "height": 120, "vanilla_its_per_s": its,
+           "radar_its_per_s_with_multiview": res_r.timings["its_per_s"], "peak_rss_gb": peak_gb}
+    print(f"speed: {its:.2f} it/s (3DGS loss), {out['radar_its_per_s_with_multiview']:.2f} it/s (RadarGrowth "
+          f"losses: + one multi-view render, depth, normals) at 50k gaussians 160x120; peak RSS {peak_gb:.2f} GB",
+          flush=True)
+    return out
+
+
+def convergence(iterations: int) -> dict:
+    inp = street_input()
+    kfs = inp.keyframes[:: max(1, len(inp.keyframes) // 50)][:50]
+    inp.keyframes = kfs
+    inp.points = fifty_k(inp)
+    out = {}
+    for mult in (1, 4):
+        t0 = time.perf_counter()
+        m = run(inp, {"iterations": iterations * mult, "densify": {"max_gaussians": 60_000}})
+        out[f"x{mult}"] = {"seconds": time.perf_counter() - t0, "test_psnr_db": m["test_psnr_db"],
+                           "gaussians": m["gaussians"]}
+    out["psnr_gap_db"] = out["x4"]["test_psnr_db"] - out["x1"]["test_psnr_db"]
+    print(f"convergence: {out['x1']['seconds'] / 60:.1f} min ({iterations} it), PSNR gap to 4x: "
+          f"{out['psnr_gap_db']:.2f} dB", flush=True)
+    return out
+
+
+def module_ablation(iterations: int, out: Path) -> list:
+    from super4dr_core.mapping.run import ablation, format_ablation
+
+    inp = street_input()
+    rows = ablation(inp, from_dict(MapOptimizerConfig, {"iterations": iterations}), out / "mapping_ablation")
+    table = format_ablation(rows)
+    (out / "mapping_ablation.md").write_text(f"# Module ablation, simulated street, {iterations} iterations\n\n"
+                                             f"{table}\n")
+    print(table, flush=True)
+    return rows
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--iterations", type=int, default=1000)
+    ap.add_argument("--quality", action="store_true")
+    ap.add_argument("--speed", action="store_true")
+    ap.add_argument("--convergence", action="store_true")
+    ap.add_argument("--ablation", action="store_true")
+    ap.add_argument("--out", type=Path, default=Path("out/bench"))
+    args = ap.parse_args()
+    if not (args.quality or args.speed or args.convergence or args.ablation):
+        args.quality = args.speed = True
+    args.out.mkdir(parents=True, exist_ok=True)
+    for flag, fn in (("speed", lambda: speed()), ("quality", lambda: quality(args.iterations)),
+                     ("convergence", lambda: convergence(args.iterations)),
+                     ("ablation", lambda: module_ablation(args.iterations, args.out))):
+        if getattr(args, flag):
+            result = fn()
+            (args.out / f"mapping_{flag}.json").write_text(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,100 @@
+"""Configuration of the map optimizer: one dataclass per part (the YAML/ROS parameter layout)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+
+from super4dr_core.errors import ConfigError
+
+__all__ = ["ABLATION_STEPS", "LossConfig", "MapOptimizerConfig", "ModulesConfig", "PriorsConfig"]
+
+
+@dataclass
+class ModulesConfig:
+    """The paper's modules (each one switchable: the ablation). All are off under strategy `vanilla`."""
+
+    ground_completion: bool = True
+    nb_pruning: bool = True
+    ga_densification: bool = True
+    sky_decoupling: bool = True
+    depth_normal_loss: bool = True
+    multiview: bool = True
+
+
+# the rows of the paper's module ablation, each adding one module to the previous
+ABLATION_STEPS = ("baseline", "ground_completion", "nb_pruning", "ga_densification", "sky_decoupling",
+                  "depth_normal_loss", "multiview")
+
+
+@dataclass
+class LossConfig:
+    ssim_lambda: float = 0.1  # lambda of Eq. 32
+    gamma: float = 1.0  # exponent of the L1 term of Eq. 32
+    multiview_lambda: float = 3.0  # lambda_mvc of Eq. 33
+    multiview_step: int = 1  # L: neighbours at -2L, -L, L, 2L keyframes
+    multiview_views: int = 1  # neighbours rendered per iteration (4: Eq. 33 exactly; fewer: a random subset)
+    depth_weight: float = 0.05
+    normal_weight: float = 0.05
+
+    def validate(self) -> None:
+        if not 0 <= self.ssim_lambda <= 1 or self.gamma <= 0:
+            raise ConfigError("loss: 0 <= ssim_lambda <= 1 and gamma > 0")
+        if not 1 <= self.multiview_views <= 4 or self.multiview_step < 1:
+            raise ConfigError("loss: 1 <= multiview_views <= 4 and multiview_step >= 1")
+
+
+@dataclass
+class PriorsConfig:
+    """Local model paths ("" = the geometric fallback; nothing is downloaded)."""
+
+    depth_model: str = ""  # Depth Anything V2 folder (transformers)
+    sky_model: str = ""  # semantic segmentation folder (transformers), classes named "sky"
+    normal_model: str = ""  # TorchScript file
+
+
+@dataclass
+class MapOptimizerConfig:
+    iterations: int = 1500
+    strategy: str = "radar"  # radar (RadarGrowth) or vanilla (Vanilla3DGS)
+    backend: str = "numba"  # numba, torch, gsplat
+    width: int = 160  # render width (images are downscaled to it)
+    sh_degree: int = 0
+    seed: int = 0
+    holdout_every: int = 8  # every n-th keyframe is held out for rendering metrics (0: none)
+    up: tuple[float, float, float] = (0.0, 0.0, 1.0)  # world up (REP 103: z)
+    scene_scale_m: float = 0.0  # 0: the median depth of the map points in the views
+    lr_means: float = 1.6e-4  # x scene scale, decays to 1% over the run (3DGS)
+    lr_scales: float = 5e-3
+    lr_quats: float = 1e-3
+    lr_opacities: float = 5e-2
+    lr_sh: float = 2.5e-3
+    background: str = "learned"  # learned (one colour, optimized with the gaussians), black or white
+    min_map_opacity: float = 0.02  # gaussians below are left out of the dense map
+    threads: int = 0  # torch/numba threads (0: all cores)
+    modules: ModulesConfig = field(default_factory=ModulesConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    priors: PriorsConfig = field(default_factory=PriorsConfig)
+    densify: dict = field(default_factory=dict)  # overrides of the strategy's dataclass fields
+
+    def validate(self) -> None:
+        if self.strategy not in ("radar", "vanilla"):
+            raise ConfigError(f"strategy must be 'radar' or 'vanilla', got '{self.strategy}'")
+        if self.backend not in ("numba", "torch", "gsplat"):
+            raise ConfigError(f"backend must be numba, torch or gsplat, got '{self.backend}'")
+        if self.background not in ("learned", "black", "white"):
+            raise ConfigError(f"background must be learned, black or white, got '{self.background}'")
+        if self.iterations < 1 or self.width < 16 or not 0 <= self.sh_degree <= 3:
+            raise ConfigError("iterations >= 1, width >= 16, 0 <= sh_degree <= 3")
+
+    def active_modules(self) -> ModulesConfig:
+        if self.strategy == "vanilla":
+            return ModulesConfig(**{f.name: False for f in fields(ModulesConfig)})
+        return self.modules
+
+    @staticmethod
+    def ablation(step: str) -> ModulesConfig:
+        """The modules of ablation row `step` (every module up to and including it)."""
+        if step not in ABLATION_STEPS:
+            raise ConfigError(f"unknown ablation step '{step}'")
+        on = ABLATION_STEPS[1:ABLATION_STEPS.index(step) + 1]
+        return ModulesConfig(**{f.name: f.name in on for f in fields(ModulesConfig)})

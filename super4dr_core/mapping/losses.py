@@ -1,0 +1,65 @@
+"""Losses of the map optimization (Sec. IV-D): photometric L_c (Eq. 32), multi-view (Eq. 33), depth, normals (Eq. 35)."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+__all__ = ["depth_loss", "normal_loss", "photometric_loss", "ssim"]
+
+
+def _window(size: int, sigma: float, channels: int, like: torch.Tensor) -> torch.Tensor:
+    x = torch.arange(size, dtype=like.dtype, device=like.device) - (size - 1) / 2
+    g = torch.exp(-(x ** 2) / (2 * sigma ** 2))
+    g = g / g.sum()
+    return (g[:, None] * g[None, :]).expand(channels, 1, size, size).contiguous()
+
+
+def ssim(a: torch.Tensor, b: torch.Tensor, *, window: int = 11, sigma: float = 1.5) -> torch.Tensor:
+    """Mean SSIM of two (H, W, C) images in [0, 1] (gaussian window 11, sigma 1.5, as 3DGS)."""
+    x = a.permute(2, 0, 1)[None]
+    y = b.permute(2, 0, 1)[None]
+    C = x.shape[1]
+    w = _window(window, sigma, C, x)
+    pad = window // 2
+    mu_x = F.conv2d(x, w, padding=pad, groups=C)
+    mu_y = F.conv2d(y, w, padding=pad, groups=C)
+    sxx = F.conv2d(x * x, w, padding=pad, groups=C) - mu_x ** 2
+    syy = F.conv2d(y * y, w, padding=pad, groups=C) - mu_y ** 2
+    sxy = F.conv2d(x * y, w, padding=pad, groups=C) - mu_x * mu_y
+    c1, c2 = 0.01 ** 2, 0.03 ** 2
+    s = ((2 * mu_x * mu_y + c1) * (2 * sxy + c2)) / ((mu_x ** 2 + mu_y ** 2 + c1) * (sxx + syy + c2))
+    return s.mean()
+
+
+def photometric_loss(rendered: torch.Tensor, target: torch.Tensor, *, ssim_lambda: float = 0.1,
+                     gamma: float = 1.0) -> torch.Tensor:
+    """L_c = (1 - lambda) mean |I^ - I|^gamma + lambda (1 - SSIM) (Eq. 32)."""
+    l1 = (rendered - target).abs()
+    if gamma != 1.0:
+        l1 = (l1 + 1e-8) ** gamma
+    return (1.0 - ssim_lambda) * l1.mean() + ssim_lambda * (1.0 - ssim(rendered, target))
+
+
+def depth_loss(rendered_depth: torch.Tensor, alpha: torch.Tensor, prior: torch.Tensor,
+               valid: torch.Tensor | None = None, *, min_alpha: float = 0.5) -> torch.Tensor:
+    """L_d: mean |D - D^| over pixels with a valid prior and a covered render (D^ = composited depth / alpha)."""
+    mask = (alpha.detach() > min_alpha) & torch.isfinite(prior) & (prior > 0)
+    if valid is not None:
+        mask &= valid
+    if not mask.any():
+        return rendered_depth.sum() * 0.0
+    d = rendered_depth / alpha.clamp_min(1e-6)
+    return (d[mask] - prior[mask]).abs().mean()
+
+
+def normal_loss(rendered_normal: torch.Tensor, alpha: torch.Tensor, prior: torch.Tensor,
+                valid: torch.Tensor | None = None, *, min_alpha: float = 0.5) -> torch.Tensor:
+    """L_n = mean (1 - N . N^) over covered pixels with a prior normal (both unit, camera frame)."""
+    mask = (alpha.detach() > min_alpha) & (prior.norm(dim=-1) > 0.5)
+    if valid is not None:
+        mask &= valid
+    if not mask.any():
+        return rendered_normal.sum() * 0.0
+    n = rendered_normal / rendered_normal.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+    return (1.0 - (n[mask] * prior[mask]).sum(-1)).mean()

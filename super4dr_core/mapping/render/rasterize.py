@@ -1,0 +1,99 @@
+"""Rasterizers of projected gaussians: composite per-gaussian features into (H, W, F) images plus alpha.
+
+`numba`: the tile kernels of `_kernels` under a torch autograd Function (hand-written backward, as 3DGS's CUDA one);
+`torch`: the same tiles in plain PyTorch, differentiated by autograd (the reference the others are tested against).
+Both share the binning, the 0.99 alpha clamp, the 1/255 skip and the 1e-4 transmittance early stop.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+TILE = 16
+
+
+def _tiles(width: int, height: int) -> tuple[int, int]:
+    return (width + TILE - 1) // TILE, (height + TILE - 1) // TILE
+
+
+def bin_tiles(means2d: torch.Tensor, radii: torch.Tensor, depths: torch.Tensor, width: int, height: int
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Depth-sorted gaussian ids per 16x16 tile: (ids, offsets (tiles + 1,))."""
+    from super4dr_core.mapping.render import _kernels
+
+    tx, ty = _tiles(width, height)
+    return _kernels.bin_gaussians(means2d.detach().cpu().numpy().astype(np.float64),
+                                  radii.detach().cpu().numpy().astype(np.int64),
+                                  depths.detach().cpu().numpy().astype(np.float64), TILE, tx, ty)
+
+
+class _NumbaRasterize(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, means2d, conics, opacities, features, gid, offsets, width, height):
+        from super4dr_core.mapping.render import _kernels
+
+        np_dtype = np.float64 if features.dtype == torch.float64 else np.float32
+        arrays = [np.ascontiguousarray(t.detach().cpu().numpy(), dtype=np_dtype)
+                  for t in (means2d, conics, opacities, features)]
+        sorted_g = _kernels.gather(*arrays, gid)
+        tx, _ = _tiles(width, height)
+        out, final_t, last = _kernels.rasterize_forward(sorted_g, offsets, width, height, TILE, tx)
+        ctx.saved = (sorted_g, gid, offsets, width, height, final_t, last, means2d.shape[0])
+        ctx.device = features.device
+        return torch.from_numpy(out).to(features.device), torch.from_numpy(1.0 - final_t).to(features.device)
+
+    @staticmethod
+    def backward(ctx, grad_feat, grad_alpha):
+        from super4dr_core.mapping.render import _kernels
+
+        sorted_g, gid, offsets, width, height, final_t, last, n = ctx.saved
+        gf = np.ascontiguousarray(grad_feat.detach().cpu().numpy(), dtype=sorted_g.dtype)
+        ga = np.ascontiguousarray(grad_alpha.detach().cpu().numpy(), dtype=sorted_g.dtype)
+        tx, _ = _tiles(width, height)
+        per_isect = _kernels.rasterize_backward(sorted_g, offsets, width, height, TILE, tx, final_t, last, gf, ga)
+        g = torch.from_numpy(_kernels.reduce_gradients(per_isect, gid, n)).to(ctx.device)
+        return g[:, 0:2], g[:, 2:5], g[:, 5], g[:, 6:], None, None, None, None
+
+
+def rasterize_numba(means2d, conics, opacities, features, radii, depths, width: int, height: int):
+    """(H, W, F) composited features and (H, W) alpha, with the numba kernels."""
+    gid, offsets = bin_tiles(means2d, radii, depths, width, height)
+    return _NumbaRasterize.apply(means2d, conics, opacities, features, gid, offsets, int(width), int(height))
+
+
+def rasterize_torch(means2d, conics, opacities, features, radii, depths, width: int, height: int):
+    """The reference: each tile's pixels against its sorted gaussians as dense tensors, autograd backward."""
+    gid, offsets = bin_tiles(means2d, radii, depths, width, height)
+    tx, ty = _tiles(width, height)
+    nf = features.shape[1]
+    rows = []
+    for j in range(ty):
+        row = []
+        for i in range(tx):
+            t = j * tx + i
+            x0, y0 = i * TILE, j * TILE
+            w, h = min(TILE, width - x0), min(TILE, height - y0)
+            ids = torch.from_numpy(gid[offsets[t]:offsets[t + 1]]).to(features.device)
+            if len(ids) == 0:
+                row.append((features.new_zeros(h, w, nf), features.new_zeros(h, w)))
+                continue
+            ys, xs = torch.meshgrid(torch.arange(y0, y0 + h, dtype=features.dtype) + 0.5,
+                                    torch.arange(x0, x0 + w, dtype=features.dtype) + 0.5, indexing="ij")
+            pix = torch.stack([xs.reshape(-1), ys.reshape(-1)], -1)  # (P, 2)
+            d = means2d[ids][None, :, :] - pix[:, None, :]  # (P, G, 2)
+            c = conics[ids]
+            power = -0.5 * (c[:, 0] * d[..., 0] ** 2 + c[:, 2] * d[..., 1] ** 2) - c[:, 1] * d[..., 0] * d[..., 1]
+            alpha = torch.clamp(opacities[ids] * torch.exp(torch.clamp(power, max=0.0)), max=0.99)
+            alpha = torch.where((power <= 0) & (alpha >= 1.0 / 255.0), alpha, torch.zeros_like(alpha))
+            keep = torch.cumprod(1.0 - alpha, dim=1) >= 1e-4  # the early stop: once below, every later one goes
+            keep = torch.cumprod(keep.to(alpha.dtype), dim=1)
+            alpha = alpha * keep
+            trans = torch.cumprod(torch.cat([alpha.new_ones(len(pix), 1), 1.0 - alpha[:, :-1]], 1), dim=1)
+            weight = alpha * trans
+            feat = weight @ features[ids]
+            row.append((feat.reshape(h, w, nf), weight.sum(1).reshape(h, w)))
+        rows.append(row)
+    feat = torch.cat([torch.cat([r[0] for r in row], 1) for row in rows], 0)
+    alpha = torch.cat([torch.cat([r[1] for r in row], 1) for row in rows], 0)
+    return feat, alpha

@@ -1,0 +1,120 @@
+"""One map-optimization job: optimize, evaluate, export. Shared by `super4dr optimize` and the map-optimizer node.
+
+The output folder holds gaussians.ply (3DGS layout), dense_map.ply (coloured centres of the non-sky gaussians),
+radar_map.ply (the input), renders/ (held-out views: rendered | real), metrics.json and config.yaml.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from super4dr_core.mapping.config import ABLATION_STEPS, MapOptimizerConfig
+from super4dr_core.mapping.inputs import MappingInput
+from super4dr_core.mapping.optimizer import MapOptimizer, OptimizedMap, Progress
+
+__all__ = ["ablation", "evaluate", "format_ablation", "optimize_and_export"]
+
+log = logging.getLogger(__name__)
+
+
+def evaluate(result: OptimizedMap, inp: MappingInput, optimizer: MapOptimizer, *, max_depth_m: float = 40.0
+             ) -> dict[str, Any]:
+    """Map metrics of the raw and the optimized map against the reference (cropped to the views), rendering
+    metrics on the held-out views."""
+    from super4dr_core.eval.images import psnr, ssim
+    from super4dr_core.eval.maps import crop_to_views, evaluate_map
+
+    out: dict[str, Any] = {"gaussians": len(result.gaussians), "sky_gaussians": int(result.sky.sum()),
+                           "dense_points": len(result.dense_points), "radar_points": len(inp.points),
+                           "keyframes": len(inp.keyframes), "train_views": len(result.train_indices),
+                           "test_views": len(result.test_indices), "priors": result.priors,
+                           "events": result.events, "timings": result.timings}
+    if inp.reference is not None and len(result.dense_points):
+        ref = crop_to_views(inp.reference, [k.camera for k in inp.keyframes], max_depth_m=max_depth_m)
+        if len(ref):
+            t = inp.fscore_threshold_m
+            out["map_raw"] = evaluate_map(inp.points, ref, threshold_m=t).as_dict()
+            out["map_optimized"] = evaluate_map(result.dense_points, ref, threshold_m=t).as_dict()
+    if result.test_indices:
+        pairs = optimizer.render_views(result, inp.keyframes, result.test_indices)
+        out["test_psnr_db"] = float(np.mean([psnr(a, b) for a, b in pairs]))
+        out["test_ssim"] = float(np.mean([ssim(a, b) for a, b in pairs]))
+    train = optimizer.render_views(result, inp.keyframes, result.train_indices[:: max(1, len(result.train_indices)
+                                                                                        // 10)])
+    out["train_psnr_db"] = float(np.mean([psnr(a, b) for a, b in train]))
+    return out
+
+
+def optimize_and_export(inp: MappingInput, config: MapOptimizerConfig, out_dir: str | Path, *,
+                        progress: Callable[[Progress], None] | None = None,
+                        should_stop: Callable[[], bool] | None = None, renders: int = 8) -> dict[str, Any]:
+    """Run one optimization of `inp`, write the output folder, return the metrics (also in metrics.json)."""
+    import yaml
+
+    from super4dr_core.config import to_dict
+    from super4dr_core.mapping.export import (write_gaussians_ply, write_png, write_points_colors_ply,
+                                              write_points_ply)
+
+    out = Path(out_dir)
+    (out / "renders").mkdir(parents=True, exist_ok=True)
+    (out / "config.yaml").write_text(yaml.safe_dump(to_dict(config), sort_keys=False))
+    optimizer = MapOptimizer(config)
+    result = optimizer.run(inp.points, inp.keyframes, progress=progress, should_stop=should_stop)
+    metrics = evaluate(result, inp, optimizer)
+    metrics["cancelled"] = result.cancelled
+    write_gaussians_ply(out / "gaussians.ply", result.gaussians.numpy())
+    write_points_colors_ply(out / "dense_map.ply", result.dense_points, result.dense_colors)
+    write_points_ply(out / "radar_map.ply", inp.points)
+    views = result.test_indices or result.train_indices
+    pick = views[:: max(1, len(views) // max(renders, 1))][:renders]
+    for i, (rendered, real) in zip(pick, optimizer.render_views(result, inp.keyframes, pick), strict=True):
+        write_png(out / "renders" / f"view_{i:04d}.png", np.concatenate([rendered, real], 1))
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    return metrics
+
+
+def ablation(inp: MappingInput, config: MapOptimizerConfig, out_dir: str | Path, *,
+             progress_factory: Callable[[str], Callable[[Progress], None] | None] | None = None
+             ) -> list[dict[str, Any]]:
+    """The paper's module ablation: the baseline (Vanilla3DGS), then each module added in turn (equal iterations,
+    initialization and seed). Each row's outputs go to out_dir/<row>/."""
+    from copy import deepcopy
+
+    rows = []
+    for step in ABLATION_STEPS:
+        cfg = deepcopy(config)
+        cfg.strategy = "vanilla" if step == "baseline" else "radar"
+        cfg.modules = MapOptimizerConfig.ablation(step)
+        m = optimize_and_export(inp, cfg, Path(out_dir) / step,
+                                progress=progress_factory(step) if progress_factory else None)
+        rows.append({"row": step, **m})
+    return rows
+
+
+_LABELS = {"baseline": "baseline (3DGS)", "ground_completion": "+ ground completion", "nb_pruning": "+ NB pruning",
+           "ga_densification": "+ GA densification", "sky_decoupling": "+ sky decoupling",
+           "depth_normal_loss": "+ depth & normal loss", "multiview": "+ multi-view"}
+
+
+def format_ablation(rows: list[dict[str, Any]]) -> str:
+    """A markdown table of the ablation rows."""
+    head = "| modules | F-score | Chamfer (m) | MHD (m) | PSNR (dB) | SSIM | gaussians | map points | it/s |"
+    lines = [head, "|" + "---|" * 9]
+    for r in rows:
+        m = r.get("map_optimized", {})
+        lines.append(f"| {_LABELS.get(r['row'], r['row'])} | {m.get('fscore', float('nan')):.3f} | "
+                     f"{m.get('chamfer_m', float('nan')):.3f} | {m.get('mhd_m', float('nan')):.3f} | "
+                     f"{r.get('test_psnr_db', float('nan')):.2f} | {r.get('test_ssim', float('nan')):.3f} | "
+                     f"{r['gaussians']} | {r['dense_points']} | {r['timings']['its_per_s']:.2f} |")
+    if rows and "map_raw" in rows[0]:
+        raw = rows[0]["map_raw"]
+        lines.append(f"| (radar map, input) | {raw['fscore']:.3f} | {raw['chamfer_m']:.3f} | {raw['mhd_m']:.3f} | "
+                     f"| | | {rows[0]['radar_points']} | |")
+    return "\n".join(lines)
+

@@ -1,0 +1,34 @@
+"""Selective separation (Sec. IV-C): the 3D sky mask maintained from 2D sky masks, neighbourhood-based pruning."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from super4dr_core.mapping.render import Camera
+
+__all__ = ["neighbourhood_prune_mask", "sky_votes"]
+
+
+def sky_votes(means: np.ndarray, camera: Camera, sky_2d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 30 for one view: (seen, in_sky) per gaussian, from its centre's pixel in the 2D sky mask."""
+    uv, z = camera.project(means)
+    u, v = np.floor(uv[:, 0]).astype(np.int64), np.floor(uv[:, 1]).astype(np.int64)
+    seen = (z > 0.05) & (u >= 0) & (v >= 0) & (u < camera.width) & (v < camera.height)
+    sky = np.zeros(len(means), bool)
+    sky[seen] = sky_2d[v[seen], u[seen]]
+    return seen, sky
+
+
+def neighbourhood_prune_mask(means: torch.Tensor, max_scales: torch.Tensor, radii: torch.Tensor, *, k: int = 4,
+                             tau_d: float, tau_s: float, tau_r: float) -> torch.Tensor:
+    """Eq. 31: prune when the mean distance to the k nearest gaussians exceeds tau_d AND (the largest scale exceeds
+    tau_s OR the screen radius exceeds tau_r). Large gaussians with dense neighbours survive to be split."""
+    from scipy.spatial import cKDTree
+
+    pts = means.detach().cpu().numpy()
+    if len(pts) < 2:
+        return torch.zeros(len(pts), dtype=torch.bool)
+    d, _ = cKDTree(pts).query(pts, k=min(k + 1, len(pts)))
+    knn = torch.as_tensor(d[:, 1:].mean(1))
+    return (knn > tau_d) & ((max_scales > tau_s) | (radii > tau_r))

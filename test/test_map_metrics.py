@@ -1,0 +1,79 @@
+"""Map and image metrics, PLY export of gaussians and dense maps, the COLMAP reader."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from super4dr_core.errors import EvaluationError
+from super4dr_core.eval.images import psnr, ssim
+from super4dr_core.eval.maps import crop_to_views, evaluate_map
+from super4dr_core.mapping.export import (read_gaussians_ply, read_points_ply, write_gaussians_ply, write_png,
+                                          write_points_colors_ply)
+from super4dr_core.mapping.gaussians import init_gaussians
+
+
+def test_map_metrics_on_known_clouds():
+    ref = np.c_[np.arange(0, 10, 0.1), np.zeros(100), np.zeros(100)]
+    same = evaluate_map(ref, ref, threshold_m=0.05)
+    assert same.chamfer_m == 0 and same.fscore == 1.0 and same.mhd_m == 0
+    shifted = evaluate_map(ref + [0, 0.2, 0], ref, threshold_m=0.3)
+    assert shifted.chamfer_m == pytest.approx(0.2) and shifted.mhd_m == pytest.approx(0.2) and shifted.fscore == 1
+    half = evaluate_map(ref[:50], ref, threshold_m=0.05)
+    assert half.precision == 1.0 and half.recall == pytest.approx(0.5) and half.fscore == pytest.approx(2 / 3)
+    assert half.mhd_m > half.chamfer_m  # the max of the two directions
+    with pytest.raises(EvaluationError):
+        evaluate_map(np.zeros((0, 3)), ref)
+
+
+def test_crop_to_views():
+    from test_mapping_modules import forward_camera
+
+    pts = np.array([[10.0, 0, 1.5], [-10.0, 0, 1.5], [100.0, 0, 1.5]])
+    assert len(crop_to_views(pts, [forward_camera()], max_depth_m=40)) == 1
+
+
+def test_image_metrics():
+    rng = np.random.default_rng(0)
+    a = rng.random((32, 40, 3)).astype(np.float32)
+    assert psnr(a, a) > 100 and ssim(a, a) == pytest.approx(1.0, abs=1e-5)
+    noisy = np.clip(a + rng.normal(0, 0.1, a.shape), 0, 1)
+    noisier = np.clip(a + rng.normal(0, 0.3, a.shape), 0, 1)
+    assert 15 < psnr(noisy, a) < 25 and psnr(noisier, a) < psnr(noisy, a)
+    assert ssim(noisier, a) < ssim(noisy, a) < 0.99
+    assert psnr(np.zeros((4, 4)), np.full((4, 4), 0.1)) == pytest.approx(20.0)
+
+
+def test_gaussian_ply_round_trip_in_3dgs_layout(tmp_path):
+    from plyfile import PlyData
+
+    rng = np.random.default_rng(1)
+    gs = init_gaussians(rng.normal(size=(20, 3)), [], colors=rng.random((20, 3)), sh_degree=1)
+    params = gs.numpy()
+    params["shN"] = rng.normal(size=params["shN"].shape).astype(np.float32)
+    write_gaussians_ply(tmp_path / "g.ply", params)
+    names = PlyData.read(str(tmp_path / "g.ply"))["vertex"].data.dtype.names
+    assert names[:9] == ("x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2")
+    assert names[-8:] == ("opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3")
+    assert sum(n.startswith("f_rest_") for n in names) == 9
+    back = read_gaussians_ply(tmp_path / "g.ply")
+    for k in ("means", "sh0", "shN", "opacities", "scales", "quats"):
+        assert np.allclose(back[k], params[k], atol=1e-6), k
+    write_points_colors_ply(tmp_path / "d.ply", params["means"], rng.random((20, 3)))
+    assert np.allclose(read_points_ply(tmp_path / "d.ply"), params["means"], atol=1e-6)
+    write_png(tmp_path / "r.png", rng.random((8, 10, 3)))
+    assert (tmp_path / "r.png").stat().st_size > 0
+
+
+def test_colmap_points_of_fern():
+    from conftest import SHARED_DATA, require
+
+    from super4dr_core.io.colmap import read_cameras_binary, read_points3d_binary
+
+    root = require(SHARED_DATA / "llff_fern" / "data" / "nerf_llff_data" / "fern" / "sparse" / "0")
+    xyz, rgb = read_points3d_binary(root / "points3D.bin")
+    assert xyz.shape == (10091, 3) and rgb.dtype == np.uint8 and np.isfinite(xyz).all()
+    cams = read_cameras_binary(root / "cameras.bin")
+    (cam,) = cams.values()
+    assert cam["model"] == "SIMPLE_RADIAL" and cam["width"] == 4032 and cam["params"][0] == pytest.approx(3260.53,
+                                                                                                         abs=0.01)

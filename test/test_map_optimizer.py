@@ -1,0 +1,102 @@
+"""The map optimizer end to end: a simulated radar + camera recording and real photos (LLFF fern) through
+`super4dr optimize`, the MapOptimizer and the module ablation."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from super4dr_core.cli import main
+from super4dr_core.config import from_dict
+from super4dr_core.mapping.config import ABLATION_STEPS, MapOptimizerConfig, ModulesConfig
+from super4dr_core.mapping.inputs import load_recording
+from super4dr_core.mapping.optimizer import MapOptimizer
+from super4dr_core.mapping.run import ablation, format_ablation
+
+
+@pytest.fixture(scope="module")
+def small_recording(tmp_path_factory):
+    from super4dr_core.sim.config import CameraConfig, SimConfig
+    from super4dr_core.sim.record import record
+
+    out = tmp_path_factory.mktemp("map_rec") / "rec"
+    record(SimConfig(scene="street", seconds=6.0, seed=3, camera=CameraConfig(width=160, height=120, rate_hz=5.0)),
+           out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def small_input(small_recording):
+    return load_recording(small_recording, poses="ground_truth")
+
+
+def test_recording_gives_posed_keyframes_and_a_radar_map(small_input):
+    inp = small_input
+    assert len(inp.keyframes) >= 25 and len(inp.points) > 1000 and inp.reference is not None
+    kf = inp.keyframes[0]
+    assert kf.image.shape == (120, 160, 3) and kf.image.dtype == np.float32
+    # the camera looks along the drive: map points ahead project into the image
+    uv, z = kf.camera.project(inp.points)
+    assert ((z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < 160) & (uv[:, 1] >= 0) & (uv[:, 1] < 120)).sum() > 100
+
+
+def test_optimize_cli_writes_the_dense_map_and_improves_the_images(small_recording, tmp_path, capsys):
+    out = tmp_path / "opt"
+    rc = main(["optimize", "--bag", str(small_recording), "--out", str(out), "--iterations", "120",
+               "--poses", "ground_truth", "--quiet"])
+    assert rc == 0
+    for name in ("gaussians.ply", "dense_map.ply", "radar_map.ply", "metrics.json", "config.yaml"):
+        assert (out / name).exists(), name
+    assert list((out / "renders").glob("view_*.png"))
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["gaussians"] > metrics["radar_points"]  # the strategy grew the map
+    assert metrics["events"].get("ground", 0) > 0 and metrics["events"].get("interpolated", 0) > 0
+    assert metrics["map_optimized"]["points"] == metrics["dense_points"]
+    assert metrics["test_views"] > 0 and metrics["test_psnr_db"] > 14.0
+    assert "radar-geometry" in metrics["priors"]["depth"]
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["gaussians"] == metrics["gaussians"]
+
+
+def test_optimizer_loss_goes_down_and_vanilla_changes_nothing_radar(small_input):
+    cfg = from_dict(MapOptimizerConfig, {"iterations": 80, "strategy": "vanilla"})
+    res = MapOptimizer(cfg).run(small_input.points, small_input.keyframes)
+    first, last = res.history[0], res.history[-1]
+    assert last["loss"] < first["loss"] and last["psnr"] > first["psnr"] + 1.0
+    assert not res.sky.any() and "ground" not in res.events and res.priors["depth"] == "off"
+
+
+def test_cancel_returns_what_it_has(small_input):
+    calls = []
+    cfg = from_dict(MapOptimizerConfig, {"iterations": 500, "strategy": "vanilla"})
+    res = MapOptimizer(cfg).run(small_input.points, small_input.keyframes,
+                                should_stop=lambda: calls.append(1) or len(calls) > 5)
+    assert res.cancelled and res.timings["iterations"] == 6
+
+
+def test_ablation_rows_switch_one_module_each(small_input, tmp_path):
+    assert MapOptimizerConfig.ablation("baseline") == ModulesConfig(*([False] * 6))
+    assert MapOptimizerConfig.ablation("multiview") == ModulesConfig()
+    assert MapOptimizerConfig.ablation("nb_pruning") == ModulesConfig(True, True, False, False, False, False)
+    cfg = from_dict(MapOptimizerConfig, {"iterations": 20, "holdout_every": 4})
+    rows = ablation(small_input, cfg, tmp_path)
+    assert [r["row"] for r in rows] == list(ABLATION_STEPS)
+    table = format_ablation(rows)
+    assert "+ ground completion" in table and "(radar map, input)" in table
+    assert rows[0]["events"].get("ground") is None and rows[1]["events"].get("ground", 0) > 0
+
+
+def test_fern_photos_with_a_sparsified_sfm_map(tmp_path):
+    from conftest import SHARED_DATA, require
+
+    from super4dr_core.mapping.inputs import load_llff
+
+    root = require(SHARED_DATA / "llff_fern" / "data" / "nerf_llff_data" / "fern")
+    inp = load_llff(root)
+    assert len(inp.keyframes) == 20 and 200 < len(inp.points) < 500 and len(inp.reference) == 10091
+    cfg = from_dict(MapOptimizerConfig, {"iterations": 100, "width": 128, "up": [0.0, -1.0, 0.0]})
+    res = MapOptimizer(cfg).run(inp.points, inp.keyframes)
+    assert res.history[-1]["psnr"] > res.history[0]["psnr"] + 2.0  # the poses and the map agree with the photos
+    assert len(res.gaussians) > len(inp.points)

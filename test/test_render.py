@@ -1,0 +1,173 @@
+"""The rasterizer: gradcheck, numba vs torch parity, projection vs gsplat's formulas, 3DGS compositing rules."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from super4dr_core.errors import ConfigError
+from super4dr_core.mapping.render import Camera, available_backends, render
+from super4dr_core.mapping.render.projection import EPS2D, project
+from super4dr_core.mapping.render.sh import C0, C1, eval_sh, rgb_to_sh0, sh0_to_rgb
+
+
+def scene(n: int, seed: int, dtype=torch.float64, W: int = 40, H: int = 32):
+    g = torch.Generator().manual_seed(seed)
+    means = torch.randn(n, 3, generator=g, dtype=dtype) * torch.tensor([1.5, 1.0, 0.5], dtype=dtype)
+    means = means + torch.tensor([0.0, 0.0, 6.0], dtype=dtype)
+    quats = torch.randn(n, 4, generator=g, dtype=dtype)
+    scales = torch.rand(n, 3, generator=g, dtype=dtype) * 0.3 + 0.05
+    opac = torch.rand(n, generator=g, dtype=dtype) * 0.6 + 0.2
+    cols = torch.rand(n, 3, generator=g, dtype=dtype)
+    K = np.array([[30.0, 0, W / 2], [0, 30.0, H / 2], [0, 0, 1]])
+    return means, quats, scales, opac, cols, Camera(K, np.eye(4), W, H)
+
+
+def _outputs(backend, cam):
+    def f(m, q, s, o, c):
+        r = render(m, q, s, o, c, cam, backend=backend)
+        return r.rgb, r.depth, r.normal, r.alpha
+    return f
+
+
+@pytest.mark.parametrize("backend", ["torch", "numba"])
+@pytest.mark.parametrize("seed", [0, 1])  # (a scene whose finite differences cross the 1/255 cut-off would fail)
+def test_gradcheck_float64(backend, seed):
+    m, q, s, o, c, _ = scene(6, seed=seed)
+    cam = Camera(np.array([[12.0, 0, 8], [0, 12.0, 6], [0, 0, 1]]), np.eye(4), 16, 12)
+    inputs = tuple(t.clone().requires_grad_(True) for t in (m, q, s, o, c))
+    assert torch.autograd.gradcheck(_outputs(backend, cam), inputs, eps=1e-6, atol=1e-5, rtol=1e-4)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_numba_matches_torch_forward_and_backward(seed):
+    m, q, s, o, c, cam = scene(80, seed)
+    res = {}
+    for backend in ("numba", "torch"):
+        ps = [t.clone().requires_grad_(True) for t in (m, q, s, o, c)]
+        r = render(*ps, cam, backend=backend, background=torch.tensor([0.2, 0.3, 0.4], dtype=torch.float64))
+        loss = (r.rgb ** 2).sum() + 0.1 * r.depth.sum() + r.normal.sum() + r.alpha.sum()
+        res[backend] = (r.rgb.detach(), r.alpha.detach(), torch.autograd.grad(loss, ps))
+    a, b = res["numba"], res["torch"]
+    assert torch.allclose(a[0], b[0], atol=1e-10) and torch.allclose(a[1], b[1], atol=1e-10)
+    assert float(a[1].max()) > 0.5  # the scene covers the image
+    for ga, gb in zip(a[2], b[2], strict=True):
+        assert torch.allclose(ga, gb, atol=1e-8, rtol=1e-6)
+        assert float(ga.abs().max()) > 0
+
+
+def _gsplat_projection_reference(mean, cov3d, K, W, H):
+    """gsplat's persp_proj + eps2d, written out in numpy for one gaussian in the camera frame."""
+    x, y, z = mean
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    lim_xp, lim_xn = (W - cx) / fx + 0.3 * W / fx, cx / fx + 0.3 * W / fx
+    lim_yp, lim_yn = (H - cy) / fy + 0.3 * H / fy, cy / fy + 0.3 * H / fy
+    tx = z * min(lim_xp, max(-lim_xn, x / z))
+    ty = z * min(lim_yp, max(-lim_yn, y / z))
+    J = np.array([[fx / z, 0, -fx * tx / z**2], [0, fy / z, -fy * ty / z**2]])
+    cov2 = J @ cov3d @ J.T + EPS2D * np.eye(2)
+    det = np.linalg.det(cov2)
+    conic = np.array([cov2[1, 1], -cov2[0, 1], cov2[0, 0]]) / det
+    b = 0.5 * (cov2[0, 0] + cov2[1, 1])
+    radius = np.ceil(3 * np.sqrt(b + np.sqrt(max(0.1, b * b - det))))
+    return np.array([fx * x / z + cx, fy * y / z + cy]), conic, radius
+
+
+@pytest.mark.parametrize("offaxis", [0.0, 0.7, 4.0])  # 4.0: outside the frustum margin, the Jacobian is clamped
+def test_projection_matches_gsplat_formulas(offaxis):
+    W, H = 64, 48
+    K = np.array([[50.0, 0, 31.0], [0, 55.0, 25.0], [0, 0, 1]])
+    mean = np.array([offaxis, -0.4, 5.0])
+    quat = np.array([0.9, 0.1, -0.3, 0.2])
+    scale = np.array([0.4, 0.1, 0.25])
+    proj = project(torch.tensor(mean[None]), torch.tensor(quat[None]), torch.tensor(scale[None]),
+                   torch.eye(4, dtype=torch.float64), torch.tensor(K), W, H)
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_quat([quat[1], quat[2], quat[3], quat[0]]).as_matrix()
+    cov = R @ np.diag(scale**2) @ R.T
+    m2, conic, radius = _gsplat_projection_reference(mean, cov, K, W, H)
+    assert np.allclose(proj.means2d[0].numpy(), m2)
+    assert np.allclose(proj.conics[0].numpy(), conic)
+    if proj.valid[0]:
+        assert int(proj.radii[0]) == int(radius)
+    n = proj.normals[0].numpy()
+    assert np.isclose(np.linalg.norm(n), 1.0) and n @ mean < 0  # the shortest axis, facing the camera
+    assert np.allclose(np.abs(n), np.abs(R[:, 1]))
+
+
+def test_culling_and_radii():
+    m = torch.tensor([[0.0, 0.0, 5.0], [0.0, 0.0, -5.0], [100.0, 0.0, 5.0]], dtype=torch.float64)
+    q = torch.tensor([[1.0, 0, 0, 0]] * 3, dtype=torch.float64)
+    s = torch.full((3, 3), 0.1, dtype=torch.float64)
+    K = torch.tensor([[50.0, 0, 32], [0, 50.0, 24], [0, 0, 1]], dtype=torch.float64)
+    p = project(m, q, s, torch.eye(4, dtype=torch.float64), K, 64, 48)
+    assert p.valid.tolist() == [True, False, False]
+    sigma = np.sqrt((50 * 0.1 / 5.0) ** 2 + EPS2D)
+    assert int(p.radii[0]) == int(np.ceil(3 * sigma)) and int(p.radii[1]) == 0
+
+
+@pytest.mark.parametrize("backend", ["numba", "torch"])
+def test_front_to_back_compositing_and_early_stop(backend):
+    # 12 opaque gaussians in a row along the optical axis: the front one's colour dominates, transmittance stops
+    # at 1e-4 (3DGS's early stop), so alpha never exceeds 1 - 1e-4 and the far ones add nothing
+    n = 12
+    m = torch.stack([torch.zeros(n), torch.zeros(n), torch.arange(n) + 3.0], 1).double()
+    q = torch.tensor([[1.0, 0, 0, 0]]).double().repeat(n, 1)
+    s = torch.full((n, 3), 2.0).double()
+    o = torch.full((n,), 0.99).double()
+    c = torch.zeros(n, 3).double()
+    c[0, 0] = 1.0
+    c[1:, 2] = 1.0
+    cam = Camera(np.array([[20.0, 0, 8], [0, 20.0, 8], [0, 0, 1]]), np.eye(4), 16, 16)
+    r = render(m, q, s, o, c, cam, backend=backend)
+    centre = r.rgb[8, 8]
+    assert float(centre[0]) > 0.98 and float(centre[2]) < 0.02
+    assert float(r.alpha.max()) <= 1 - 1e-4 + 1e-12
+    assert float(r.expected_depth()[8, 8]) == pytest.approx(3.0, abs=0.1)
+
+
+def test_single_channel_and_background():
+    m, q, s, o, c, cam = scene(30, 5)
+    r = render(m, q, s, o, c[:, :1], cam, background=torch.tensor([1.0], dtype=torch.float64))
+    assert r.rgb.shape == (cam.height, cam.width, 1)
+    far = r.alpha < 1e-3
+    assert torch.allclose(r.rgb[far][:, 0], torch.ones(int(far.sum()), dtype=torch.float64), atol=1e-3)
+
+
+def test_unknown_backend_is_a_config_error():
+    m, q, s, o, c, cam = scene(3, 0)
+    with pytest.raises(ConfigError, match="backend"):
+        render(m, q, s, o, c, cam, backend="vulkan")
+
+
+def test_spherical_harmonics():
+    rgb = torch.rand(10, 3)
+    assert torch.allclose(sh0_to_rgb(rgb_to_sh0(rgb)), rgb, atol=1e-6)
+    coeffs = torch.randn(10, 16, 3)
+    dirs = torch.randn(10, 3)
+    assert torch.allclose(eval_sh(0, coeffs[:, :1], dirs), C0 * coeffs[:, 0] + 0.5)
+    # band 1 is linear in the direction: only the y coefficient set, seen along +y and -y
+    one = torch.zeros(1, 16, 1)
+    one[0, 1, 0] = 1.0
+    up, down = torch.tensor([[0.0, 1.0, 0.0]]), torch.tensor([[0.0, -1.0, 0.0]])
+    assert float(eval_sh(1, one[:, :4], up)) == pytest.approx(0.5 - C1)
+    assert float(eval_sh(1, one[:, :4], down)) == pytest.approx(0.5 + C1)
+    # the degree-3 band is orthogonal to direction-independent colour: it averages to 0 over the sphere
+    band3 = torch.zeros(1, 16, 1)
+    band3[0, 12, 0] = 1.0
+    dirs = torch.randn(20000, 3)
+    assert float(eval_sh(3, band3.expand(20000, -1, -1), dirs).mean()) == pytest.approx(0.5, abs=0.01)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="gsplat parity needs CUDA (no GPU on this machine)")
+def test_gsplat_matches_numba_on_gpu():
+    pytest.importorskip("gsplat")
+    assert "gsplat" in available_backends()
+    m, q, s, o, c, cam = scene(200, 1, dtype=torch.float32, W=64, H=48)
+    ref = render(m, q, s, o, c, cam, backend="numba")
+    dev = [t.cuda() for t in (m, q, s, o, c)]
+    out = render(*dev, cam, backend="gsplat")
+    assert torch.allclose(out.rgb.cpu(), ref.rgb, atol=2e-3)
+    assert torch.allclose(out.alpha.cpu(), ref.alpha, atol=2e-3)
