@@ -26,11 +26,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from super4dr_core.config import from_dict  # noqa: E402
-from super4dr_core.mapping.config import MapOptimizerConfig  # noqa: E402
-from super4dr_core.mapping.inputs import load_llff, load_recording  # noqa: E402
-from super4dr_core.mapping.optimizer import MapOptimizer  # noqa: E402
-from super4dr_core.mapping.run import evaluate  # noqa: E402
+from super4dr_core.config import from_dict
+from super4dr_core.mapping.config import MapOptimizerConfig
+from super4dr_core.mapping.inputs import load_llff, load_recording
+from super4dr_core.mapping.optimizer import MapOptimizer
+from super4dr_core.mapping.run import evaluate
 
 FERN = Path(__file__).resolve().parents[2] / "shared" / "data" / "llff_fern" / "data" / "nerf_llff_data" / "fern"
 

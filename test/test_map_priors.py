@@ -6,13 +6,20 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from test_mapping_modules import UP, forward_camera, street_points
 
 from super4dr_core.errors import ConfigError
 from super4dr_core.mapping.gaussians import Keyframe
-from super4dr_core.mapping.priors import (DepthAnythingPrior, DepthNormalPrior, HeuristicSkyPrior, PriorSet,
-                                          RadarDepthPrior, SegmentationSkyPrior, TorchScriptNormalPrior,
-                                          build_priors)
-from test_mapping_modules import UP, forward_camera, street_points
+from super4dr_core.mapping.priors import (
+    DepthAnythingPrior,
+    DepthNormalPrior,
+    HeuristicSkyPrior,
+    PriorSet,
+    RadarDepthPrior,
+    SegmentationSkyPrior,
+    TorchScriptNormalPrior,
+    build_priors,
+)
 
 
 def sky_image(cam):

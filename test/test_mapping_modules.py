@@ -8,8 +8,14 @@ import torch
 
 from super4dr_core.mapping import ops
 from super4dr_core.mapping.gaussians import Keyframe, colors_from_keyframes, init_gaussians, neighbour_scales
-from super4dr_core.mapping.growth import (Plane, fit_ground_plane, ground_completion, interpolate, plane_alignment,
-                                          resplit)
+from super4dr_core.mapping.growth import (
+    Plane,
+    fit_ground_plane,
+    ground_completion,
+    interpolate,
+    plane_alignment,
+    resplit,
+)
 from super4dr_core.mapping.render import Camera
 from super4dr_core.mapping.separation import neighbourhood_prune_mask, sky_votes
 from super4dr_core.mapping.strategy import RadarGrowth, RefineContext, Vanilla3DGS
@@ -193,7 +199,8 @@ def test_radar_growth_keeps_the_sky_mask_through_edits():
     assert mask[:2].all() and not mask[2:4].any()
     ops.duplicate(gs, opts, state, torch.tensor([True] + [False] * (len(gs) - 1)))
     assert bool(RadarGrowth.sky_mask(state)[-1])  # a clone of a sky gaussian is a sky gaussian
-    with pytest.raises(Exception):
-        from super4dr_core.mapping.strategy import make_strategy
+    from super4dr_core.errors import ConfigError
+    from super4dr_core.mapping.strategy import make_strategy
 
+    with pytest.raises(ConfigError, match="unknown strategy"):
         make_strategy("nope")

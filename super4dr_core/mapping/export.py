@@ -71,7 +71,7 @@ def read_gaussians_ply(path: str | Path) -> dict[str, np.ndarray]:
 
     v = PlyData.read(str(path))["vertex"]
     names = v.data.dtype.names
-    col = lambda *ns: np.stack([np.asarray(v[n], np.float32) for n in ns], 1)  # noqa: E731
+    col = lambda *ns: np.stack([np.asarray(v[n], np.float32) for n in ns], 1)
     rest = sorted((n for n in names if n.startswith("f_rest_")), key=lambda n: int(n.rsplit("_", 1)[1]))
     k = len(rest) // 3
     shN = col(*rest).reshape(-1, 3, k).transpose(0, 2, 1) if k else np.zeros((len(v.data), 0, 3), np.float32)

@@ -137,7 +137,7 @@ def init_gaussians(points: np.ndarray, keyframes: list[Keyframe], *, sh_degree: 
     scales = neighbour_scales(pts, max_scale=max_scale)
     quats = np.zeros((n, 4))
     quats[:, 0] = 1.0
-    t = lambda a: torch.as_tensor(a, dtype=torch.float32)  # noqa: E731
+    t = lambda a: torch.as_tensor(a, dtype=torch.float32)
     params = {
         "means": t(pts),
         "scales": t(np.log(np.repeat(scales[:, None], 3, 1))),

@@ -112,7 +112,7 @@ def new_gaussians(means: np.ndarray, colors: np.ndarray, scales: np.ndarray, *, 
     scales = np.broadcast_to(np.asarray(scales, np.float64).reshape(n, -1), (n, 3))
     if quats is None:
         quats = np.tile([1.0, 0.0, 0.0, 0.0], (n, 1))
-    t = lambda a: torch.as_tensor(np.asarray(a, np.float64), dtype=torch.float32)  # noqa: E731
+    t = lambda a: torch.as_tensor(np.asarray(a, np.float64), dtype=torch.float32)
     return {"means": t(means), "scales": torch.log(t(np.maximum(scales, 1e-4))), "quats": t(quats),
             "opacities": torch.logit(torch.full((n,), float(opacity))),
             "sh0": rgb_to_sh0(t(colors))[:, None, :], "shN": torch.zeros(n, num_coeffs(sh_degree) - 1, C)}

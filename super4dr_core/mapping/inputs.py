@@ -54,7 +54,9 @@ def load_recording(path: str | Path, *, poses: str = "odometry", config=None, ra
     topic: what a robot has) or "ground_truth" (the Odometry topic `gt_topic`: isolates the mapping)."""
     from tqdm import tqdm
 
+    from msg_adapters.header import stamp_to_ns
     from msg_adapters.image import camera_info_to_intrinsics, compressed_to_numpy, image_to_rgb
+    from msg_adapters.pointcloud import pointcloud2_to_scan
     from super4dr_core.config import from_dict, load_yaml
     from super4dr_core.geometry import transform_points
     from super4dr_core.io.bags import BagReader
@@ -85,8 +87,6 @@ def load_recording(path: str | Path, *, poses: str = "odometry", config=None, ra
         for m in tqdm(bag.messages([radar_topic, image_topic, info_topic]), total=total, unit="msg",
                       desc="read", disable=not progress):
             if m.topic == radar_topic:
-                from msg_adapters.pointcloud import pointcloud2_to_scan
-
                 scan = pointcloud2_to_scan(m.msg, config.fields)
                 if gt is None:
                     pipeline.process(scan)
@@ -100,8 +100,6 @@ def load_recording(path: str | Path, *, poses: str = "odometry", config=None, ra
             else:
                 if k_img % max(every, 1) == 0:
                     img = compressed_to_numpy(m.msg) if m.topic.endswith("compressed") else image_to_rgb(m.msg)
-                    from msg_adapters.header import stamp_to_ns
-
                     images.append((stamp_to_ns(m.msg.header.stamp), img))
                 k_img += 1
         traj = gt if gt is not None else pipeline.trajectory()
@@ -144,7 +142,7 @@ def load_llff(path: str | Path, *, keep_fraction: float = 0.03, noise_fraction: 
     kfs = []
     for row, f in zip(pb, files, strict=True):
         m = row[:15].reshape(3, 5)
-        h, w, focal = m[:, 4]
+        _, w, focal = m[:, 4]
         img = cv2.cvtColor(cv2.imread(str(f), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
         s = img.shape[1] / w
         K = np.array([[focal * s, 0, img.shape[1] / 2], [0, focal * s, img.shape[0] / 2], [0, 0, 1]])

@@ -145,7 +145,8 @@ class RadarDepthPrior:
 
     name = "radar-geometry (no depth model given)"
 
-    def __init__(self, points: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0]), *, max_depth_m: float = 60.0,
+    def __init__(self, points: np.ndarray, up: tuple[float, float, float] = (0.0, 0.0, 1.0), *,
+                 max_depth_m: float = 60.0,
                  spread_px: int = 7) -> None:
         self.points = np.asarray(points, np.float64)
         self.up = np.asarray(up, np.float64)
@@ -172,7 +173,7 @@ class RadarDepthPrior:
 
         cam = keyframe.camera
         rays, origin = cam.rays()
-        uv, z = cam.project(self.points)
+        _, z = cam.project(self.points)
         near = (z > 0.3) & (z < self.max_depth_m) & (self.points @ self.up < origin @ self.up - 0.3)
         fit = fit_ground_plane(self.points[near], self.up)
         depth = np.full((cam.height, cam.width), np.inf, np.float32)
@@ -225,7 +226,8 @@ class HeuristicSkyPrior:
 
     name = "heuristic (no sky model given)"
 
-    def __init__(self, radar: RadarDepthPrior | None = None, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> None:
+    def __init__(self, radar: RadarDepthPrior | None = None, up: tuple[float, float, float] = (0.0, 0.0, 1.0)
+                 ) -> None:
         self.radar = radar
         self.up = np.asarray(up, np.float64)
 
@@ -243,7 +245,7 @@ class HeuristicSkyPrior:
         cand &= rays @ self.up > 0.0  # above the horizon
         if self.radar is not None:
             cand &= ~np.isfinite(self.radar.structure_depth(keyframe))
-        n, labels = cv2.connectedComponents(cand.astype(np.uint8), connectivity=4)
+        _, labels = cv2.connectedComponents(cand.astype(np.uint8), connectivity=4)
         top = np.unique(labels[0][cand[0]])
         return np.isin(labels, top[top > 0])
 
