@@ -48,7 +48,5 @@ def crop_to_views(points: np.ndarray, cameras, *, max_depth_m: float = 40.0) -> 
     pts = np.asarray(points, np.float64)
     seen = np.zeros(len(pts), bool)
     for cam in cameras:
-        uv, z = cam.project(pts)
-        seen |= (z > 0.1) & (z < max_depth_m) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) \
-            & (uv[:, 1] < cam.height)
+        seen |= cam.in_view(pts, far=max_depth_m)[2]
     return pts[seen]

@@ -113,9 +113,8 @@ def colors_from_keyframes(points: np.ndarray, keyframes: list[Keyframe], *, max_
     total = np.zeros((len(pts), C))
     count = np.zeros(len(pts), np.int64)
     for kf in keyframes:
-        uv, z = kf.camera.project(pts)
+        uv, _, ok = kf.camera.in_view(pts, far=max_depth_m)
         u, v = np.floor(uv[:, 0]).astype(np.int64), np.floor(uv[:, 1]).astype(np.int64)
-        ok = (z > 0.1) & (z < max_depth_m) & (u >= 0) & (v >= 0) & (u < kf.camera.width) & (v < kf.camera.height)
         total[ok] += kf.image[v[ok], u[ok]]
         count[ok] += 1
     colors = np.where(count[:, None] > 0, total / np.maximum(count, 1)[:, None], 0.5)

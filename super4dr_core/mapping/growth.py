@@ -133,10 +133,7 @@ def ground_completion(centres: np.ndarray, depth: np.ndarray, image: np.ndarray,
     rng = rng or np.random.default_rng(0)
     up = np.asarray(up, np.float64)
     cam_h = camera.position @ up
-    uv, z = camera.project(centres)
-    inview = ((z > 0.1) & (z < min(max_depth_m, plane_range_m)) & (uv[:, 0] >= 0) & (uv[:, 0] < camera.width)
-              & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height))
-    pb = centres[inview]
+    pb = centres[camera.in_view(centres, far=min(max_depth_m, plane_range_m))[2]]
     pb = pb[pb @ up < cam_h - 0.3]  # ground lies below the camera
     fit_b = fit_ground_plane(pb, up, threshold=threshold_m, rng=rng)
     if fit_b is None:

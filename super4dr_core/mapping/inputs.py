@@ -82,6 +82,7 @@ def load_recording(path: str | Path, *, poses: str = "odometry", config=None, ra
         pipeline = OdometryPipeline(config)
         vmap = VoxelMap(config.map.voxel_size_m, config.map.max_voxels)
         gt = Trajectory(*bag.odometry(gt_topic)) if poses == "ground_truth" else None
+        static: list[tuple[int, np.ndarray]] = []
         total = bag.count(radar_topic) + bag.count(image_topic)
         k_img = 0
         for m in tqdm(bag.messages([radar_topic, image_topic, info_topic]), total=total, unit="msg",
@@ -90,10 +91,8 @@ def load_recording(path: str | Path, *, poses: str = "odometry", config=None, ra
                 scan = pointcloud2_to_scan(m.msg, config.fields)
                 if gt is None:
                     pipeline.process(scan)
-                else:  # the odometry's static points (movers, ghosts removed), placed by the ground truth
-                    _, step = pipeline.register(scan)
-                    T = interpolate_trajectory(gt, np.array([scan.stamp_ns]))[0][0]
-                    vmap.add(transform_points(T @ pipeline.T_base_radar, step.points_radar), T[:3, 3])
+                else:  # the odometry's static points (movers, ghosts removed), placed by the ground truth below
+                    static.append((scan.stamp_ns, pipeline.register(scan)[1].points_radar))
             elif m.topic == info_topic:
                 if intr is None:
                     intr = camera_info_to_intrinsics(m.msg)
@@ -102,8 +101,12 @@ def load_recording(path: str | Path, *, poses: str = "odometry", config=None, ra
                     img = compressed_to_numpy(m.msg) if m.topic.endswith("compressed") else image_to_rgb(m.msg)
                     images.append((stamp_to_ns(m.msg.header.stamp), img))
                 k_img += 1
-        traj = gt if gt is not None else pipeline.trajectory()
-        points = vmap.points() if gt is not None else pipeline.map.points()
+    if gt is not None and static:
+        T_scans = interpolate_trajectory(gt, np.array([st for st, _ in static], np.int64))[0]
+        for (_, pts), T in zip(static, T_scans, strict=True):
+            vmap.add(transform_points(T @ pipeline.T_base_radar, pts), T[:3, 3])
+    traj = gt if gt is not None else pipeline.trajectory()
+    points = vmap.points() if gt is not None else pipeline.map.points()
     if intr is None:
         raise BagError(f"no {info_topic} message in {path}: the camera intrinsics are unknown")
     if not images:

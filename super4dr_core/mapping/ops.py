@@ -13,7 +13,7 @@ import torch
 from super4dr_core.mapping.gaussians import PARAM_NAMES, Gaussians
 from super4dr_core.mapping.render.projection import quat_to_rotmat
 
-__all__ = ["append", "duplicate", "keep", "make_optimizers", "reset_opacity", "split"]
+__all__ = ["append", "duplicate", "keep", "make_optimizers", "replace", "reset_opacity", "split", "state_rows"]
 
 
 def make_optimizers(gaussians: Gaussians, lrs: dict[str, float]) -> dict[str, torch.optim.Adam]:
@@ -70,10 +70,11 @@ def duplicate(gaussians: Gaussians, optimizers: dict, state: dict, mask: torch.T
     """Clone the masked gaussians (3DGS's under-reconstruction case); clones inherit the per-gaussian state."""
     idx = torch.nonzero(mask).squeeze(1)
     if len(idx):
-        append(gaussians, optimizers, state, _rows(gaussians, idx), _state_rows(state, len(gaussians), idx))
+        append(gaussians, optimizers, state, _rows(gaussians, idx), state_rows(state, len(gaussians), idx))
 
 
-def _state_rows(state: dict, n: int, idx: torch.Tensor) -> dict[str, torch.Tensor]:
+def state_rows(state: dict, n: int, idx: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Rows `idx` of every per-gaussian state tensor (first dimension n): what new gaussians made from those inherit."""
     return {k: v[idx] for k, v in state.items() if isinstance(v, torch.Tensor) and v.dim() > 0 and v.shape[0] == n}
 
 
@@ -89,9 +90,13 @@ def split(gaussians: Gaussians, optimizers: dict, state: dict, mask: torch.Tenso
     noise = torch.randn(scales.shape, generator=generator) * scales
     new["means"] = new["means"] + (R @ noise[..., None]).squeeze(-1)
     new["scales"] = torch.log(scales / scale_factor)
-    new_state = _state_rows(state, len(gaussians), idx.repeat(copies))
-    rows = torch.nonzero(~mask).squeeze(1)
-    _edit(gaussians, optimizers, state, rows, new, new_state)
+    replace(gaussians, optimizers, state, mask, new, state_rows(state, len(gaussians), idx.repeat(copies)))
+
+
+def replace(gaussians: Gaussians, optimizers: dict, state: dict, mask: torch.Tensor, new: dict[str, torch.Tensor],
+            new_state: dict[str, torch.Tensor] | None = None) -> None:
+    """Remove the masked gaussians and append `new` ones in one edit (the kept ones first, in order)."""
+    _edit(gaussians, optimizers, state, torch.nonzero(~mask).squeeze(1), new, new_state)
 
 
 def reset_opacity(gaussians: Gaussians, optimizers: dict, value: float) -> None:

@@ -57,9 +57,7 @@ def scene_scale(points: np.ndarray, keyframes: list[Keyframe]) -> float:
     """Median depth of the map points inside the views (the length unit of the relative thresholds)."""
     depths = []
     for kf in keyframes:
-        uv, z = kf.camera.project(points)
-        ok = (z > 0.1) & (uv[:, 0] >= 0) & (uv[:, 0] < kf.camera.width) & (uv[:, 1] >= 0) \
-            & (uv[:, 1] < kf.camera.height)
+        _, z, ok = kf.camera.in_view(points)
         depths.append(z[ok])
     d = np.concatenate(depths) if depths else np.zeros(0)
     return float(np.median(d)) if len(d) else 1.0
@@ -132,9 +130,9 @@ class MapOptimizer:
         scale = c.scene_scale_m or scene_scale(pts, train_kfs)
         m = c.active_modules()
         up = np.asarray(c.up, np.float64)
+        uses_priors = m.ground_completion or m.depth_normal_loss or m.sky_decoupling
         if priors is None:
-            need = m.ground_completion or m.depth_normal_loss or m.sky_decoupling
-            priors = build_priors(pts, up, **vars(c.priors)) if need else PriorSet()
+            priors = build_priors(pts, up, **vars(c.priors)) if uses_priors else PriorSet()
         log.info("priors: %s", priors.describe())
         gs = init_gaussians(pts, train_kfs, sh_degree=c.sh_degree)
         from super4dr_core.mapping import ops
@@ -170,8 +168,7 @@ class MapOptimizer:
             sh_deg = min(c.sh_degree, step // 500)
             out = gs.render(kf.camera, backend=c.backend, sh_degree=sh_deg, background=background)
             loss = photometric_loss(out.rgb, targets[i], ssim_lambda=c.loss.ssim_lambda, gamma=c.loss.gamma)
-            depth, normals, sky = priors.get(i, kf) if (m.depth_normal_loss or m.ground_completion
-                                                          or m.sky_decoupling) else (None, None, None)
+            depth, normals, sky = priors.get(i, kf) if uses_priors else (None, None, None)
             if m.depth_normal_loss:
                 not_sky = None if sky is None else torch.from_numpy(~sky)
                 if depth is not None:

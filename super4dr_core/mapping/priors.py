@@ -64,6 +64,16 @@ def _resize(t, height: int, width: int):
     return F.interpolate(t, size=(height, width), mode="bilinear", align_corners=False)
 
 
+def _model_input(keyframe: Keyframe, size: int):
+    """The image resized to size x size and normalized with the ImageNet mean and std (1, 3, size, size)."""
+    import torch
+
+    x = _resize(_image_tensor(keyframe), size, size)
+    mean = torch.tensor([0.485, 0.456, 0.406])[None, :, None, None]
+    std = torch.tensor([0.229, 0.224, 0.225])[None, :, None, None]
+    return (x - mean) / std
+
+
 def _check_path(path: str | Path, what: str) -> Path:
     p = Path(path)
     if not p.exists():
@@ -87,11 +97,9 @@ class DepthAnythingPrior:
     def __call__(self, keyframe: Keyframe) -> np.ndarray:
         torch = self._torch
         H, W = keyframe.image.shape[:2]
-        x = _resize(_image_tensor(keyframe), self.input_size, self.input_size)
-        mean = torch.tensor([0.485, 0.456, 0.406])[None, :, None, None]
-        std = torch.tensor([0.229, 0.224, 0.225])[None, :, None, None]
+        x = _model_input(keyframe, self.input_size)
         with torch.no_grad():
-            pred = self.model(pixel_values=(x - mean) / std).predicted_depth
+            pred = self.model(pixel_values=x).predicted_depth
         depth = _resize(pred[:, None], H, W)[0, 0].numpy() * self.scale
         return np.where(depth > 0, depth, np.nan).astype(np.float32)
 
@@ -115,11 +123,9 @@ class SegmentationSkyPrior:
     def __call__(self, keyframe: Keyframe) -> np.ndarray:
         torch = self._torch
         H, W = keyframe.image.shape[:2]
-        x = _resize(_image_tensor(keyframe), self.input_size, self.input_size)
-        mean = torch.tensor([0.485, 0.456, 0.406])[None, :, None, None]
-        std = torch.tensor([0.229, 0.224, 0.225])[None, :, None, None]
+        x = _model_input(keyframe, self.input_size)
         with torch.no_grad():
-            out = self.model(pixel_values=(x - mean) / std)
+            out = self.model(pixel_values=x)
         labels = _resize(out.logits, H, W)[0].argmax(0).numpy()
         return np.isin(labels, self.sky_ids)
 
@@ -158,9 +164,7 @@ class RadarDepthPrior:
         import cv2
 
         cam = keyframe.camera
-        uv, z = cam.project(self.points)
-        ok = (z > 0.3) & (z < self.max_depth_m) & (uv[:, 0] >= 0) & (uv[:, 0] < cam.width) & (uv[:, 1] >= 0) \
-            & (uv[:, 1] < cam.height)
+        uv, z, ok = cam.in_view(self.points, near=0.3, far=self.max_depth_m)
         zb = np.full((cam.height, cam.width), np.inf, np.float32)
         u, v = uv[ok, 0].astype(np.int64), uv[ok, 1].astype(np.int64)
         np.minimum.at(zb, (v, u), z[ok].astype(np.float32))

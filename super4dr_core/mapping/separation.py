@@ -12,9 +12,8 @@ __all__ = ["neighbourhood_prune_mask", "sky_votes"]
 
 def sky_votes(means: np.ndarray, camera: Camera, sky_2d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Eq. 30 for one view: (seen, in_sky) per gaussian, from its centre's pixel in the 2D sky mask."""
-    uv, z = camera.project(means)
+    uv, _, seen = camera.in_view(means, near=0.05)
     u, v = np.floor(uv[:, 0]).astype(np.int64), np.floor(uv[:, 1]).astype(np.int64)
-    seen = (z > 0.05) & (u >= 0) & (v >= 0) & (u < camera.width) & (v < camera.height)
     sky = np.zeros(len(means), bool)
     sky[seen] = sky_2d[v[seen], u[seen]]
     return seen, sky

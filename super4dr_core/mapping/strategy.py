@@ -211,14 +211,10 @@ class RadarGrowth(Vanilla3DGS):
             means, scales = resplit(gaussians.means, gaussians.params["quats"], gaussians.scales(), idx,
                                     copies=self.resplit_copies, decay=self.resplit_decay,
                                     generator=state["generator"])
-            new = {k: gaussians.params[k].data[idx.repeat(self.resplit_copies)].clone() for k in gaussians.params}
+            rep = idx.repeat(self.resplit_copies)
+            new = {k: gaussians.params[k].data[rep].clone() for k in gaussians.params}
             new["means"], new["scales"] = means, torch.log(scales.clamp_min(1e-5))
-            ops.append(gaussians, optimizers, state, new,
-                       {k: v[idx.repeat(self.resplit_copies)] for k, v in state.items()
-                        if isinstance(v, torch.Tensor) and v.dim() > 0 and v.shape[0] == len(gaussians)})
-            mask = torch.ones(len(gaussians), dtype=torch.bool)
-            mask[idx] = False
-            ops.keep(gaussians, optimizers, state, mask)
+            ops.replace(gaussians, optimizers, state, large, new, ops.state_rows(state, len(gaussians), rep))
             report["resplit"] = len(idx)
         # interpolation among opaque, non-sky gaussians
         sel = (gaussians.opacities() > self.interp_min_opacity) & self._not_sky(state, len(gaussians))

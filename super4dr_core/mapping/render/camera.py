@@ -55,6 +55,14 @@ class Camera:
         uv = np.stack([self.K[0, 0] * p[:, 0] / safe + self.K[0, 2], self.K[1, 1] * p[:, 1] / safe + self.K[1, 2]], 1)
         return uv, z
 
+    def in_view(self, points: np.ndarray, near: float = 0.1, far: float = np.inf
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`project` plus the mask of points with near < depth < far whose pixel lies inside the image."""
+        uv, z = self.project(points)
+        mask = ((z > near) & (z < far) & (uv[:, 0] >= 0) & (uv[:, 0] < self.width) & (uv[:, 1] >= 0)
+                & (uv[:, 1] < self.height))
+        return uv, z, mask
+
     def rays(self) -> tuple[np.ndarray, np.ndarray]:
         """Per-pixel ray directions (H, W, 3) in the world frame (unit z in the camera) and the origin (3,)."""
         u, v = np.meshgrid(np.arange(self.width) + 0.5, np.arange(self.height) + 0.5)
