@@ -1,31 +1,54 @@
-"""Launch odom_node (and optionally a bag replay) on a full ROS 2 install.
+"""Launch odom_node and map_optimizer_node (optionally a bag replay and RViz) on a full ROS 2 install.
 
-ros2 launch super4dr_ros super4dr.launch.py [params_file:=...] [bag:=/path/to/bag]
+ros2 launch super4dr_ros super4dr.launch.py [params_file:=...] [map_params_file:=...] [extrinsics:=...]
+    [bag:=/path/to/bag] [rate:=1.0] [rviz:=true]
+
+Then `ros2 service call /super4dr_map_optimizer/optimize std_srvs/srv/Trigger` optimizes the gathered keyframes.
 """
 
 import os
 
 from ament_index_python.packages import get_package_share_directory
-from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, ExecuteProcess
 from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration, PythonExpression
 from launch_ros.actions import Node
 
+from launch import LaunchDescription
+
 
 def generate_launch_description() -> LaunchDescription:
     share = get_package_share_directory("super4dr_ros")
     params = LaunchConfiguration("params_file")
+    map_params = LaunchConfiguration("map_params_file")
+    extrinsics = LaunchConfiguration("extrinsics")
     bag = LaunchConfiguration("bag")
+    has_extrinsics = PythonExpression(["'", extrinsics, "' != ''"])
+    no_extrinsics = IfCondition(PythonExpression(["not ", has_extrinsics]))
+
     return LaunchDescription([
         DeclareLaunchArgument("params_file", default_value=os.path.join(share, "config", "odom_node.yaml")),
+        DeclareLaunchArgument("map_params_file", default_value=os.path.join(share, "config", "map_optimizer.yaml")),
+        DeclareLaunchArgument("extrinsics", default_value="",
+                              description="params file with extrinsics.* for both nodes (e.g. a recording's "
+                                          "extrinsics.yaml)"),
         DeclareLaunchArgument("bag", default_value="", description="recording to replay (empty: none)"),
         DeclareLaunchArgument("rate", default_value="1.0"),
+        DeclareLaunchArgument("rviz", default_value="false"),
         Node(package="super4dr_ros", executable="odom_node", name="super4dr_odometry", parameters=[params],
-             output="screen"),
+             output="screen", condition=no_extrinsics),
+        Node(package="super4dr_ros", executable="odom_node", name="super4dr_odometry",
+             parameters=[params, extrinsics], output="screen", condition=IfCondition(has_extrinsics)),
+        Node(package="super4dr_ros", executable="map_optimizer_node", name="super4dr_map_optimizer",
+             parameters=[map_params], output="screen", condition=no_extrinsics),
+        Node(package="super4dr_ros", executable="map_optimizer_node", name="super4dr_map_optimizer",
+             parameters=[map_params, extrinsics], output="screen", condition=IfCondition(has_extrinsics)),
         ExecuteProcess(
             cmd=["super4dr", "replay", bag, "--rate", LaunchConfiguration("rate")],
             condition=IfCondition(PythonExpression(["'", bag, "' != ''"])),
             output="screen",
         ),
+        Node(package="rviz2", executable="rviz2", name="rviz2",
+             arguments=["-d", os.path.join(share, "rviz", "super4dr.rviz")],
+             condition=IfCondition(LaunchConfiguration("rviz"))),
     ])

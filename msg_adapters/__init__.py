@@ -17,7 +17,13 @@ from msg_adapters.image import (
     numpy_to_compressed,
     numpy_to_image,
 )
-from msg_adapters.pointcloud import pointcloud2_to_scan, pointcloud_to_scan, scan_to_pointcloud2, xyz_to_pointcloud2
+from msg_adapters.pointcloud import (
+    pointcloud2_to_scan,
+    pointcloud_to_scan,
+    scan_to_pointcloud2,
+    xyz_rgb_to_pointcloud2,
+    xyz_to_pointcloud2,
+)
 
 __all__ = [
     "CameraIntrinsics",
@@ -41,5 +47,6 @@ __all__ = [
     "pointcloud_to_scan",
     "scan_to_pointcloud2",
     "stamp_to_ns",
+    "xyz_rgb_to_pointcloud2",
     "xyz_to_pointcloud2",
 ]

@@ -160,3 +160,17 @@ def xyz_to_pointcloud2(
     pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)
     cols = {"x": pts[:, 0], "y": pts[:, 1], "z": pts[:, 2]}
     return _float32_cloud(stamp_ns, frame_id, cols, factory or default_factory())
+
+
+def xyz_rgb_to_pointcloud2(
+    points: np.ndarray, colors: np.ndarray, stamp_ns: int, frame_id: str, factory: MessageFactory | None = None
+) -> Any:
+    """(N, 3) points with (N, 3) colours in [0, 1] as a PointCloud2 with x, y, z and the packed float `rgb` field
+    (0x00RRGGBB, what RViz and PCL read)."""
+    pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)
+    c = np.clip(np.round(np.asarray(colors, np.float64).reshape(len(pts), -1)[:, :3] * 255), 0, 255).astype(np.uint32)
+    if c.shape[1] == 1:
+        c = np.repeat(c, 3, 1)
+    packed = ((c[:, 0] << 16) | (c[:, 1] << 8) | c[:, 2]).astype(np.uint32).view(np.float32)
+    cols = {"x": pts[:, 0], "y": pts[:, 1], "z": pts[:, 2], "rgb": packed}
+    return _float32_cloud(stamp_ns, frame_id, cols, factory or default_factory())

@@ -133,12 +133,16 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 def load_mapping_input(source: str | Path, *, poses: str = "odometry", every: int = 1, max_keyframes: int = 0,
                        progress: bool = False):
-    """A recording (rosbag2 folder), or an LLFF scene (poses_bounds.npy + COLMAP sparse/0)."""
+    """A recording (rosbag2 folder), a map_optimizer_node spool (spool.json), or an LLFF scene (poses_bounds.npy
+    + COLMAP sparse/0)."""
     from super4dr_core.mapping.inputs import load_llff, load_recording
+    from super4dr_core.mapping.spool import KeyframeSpool
 
     src = Path(source)
     if (src / "poses_bounds.npy").exists():
         return load_llff(src)
+    if KeyframeSpool.is_spool(src):
+        return KeyframeSpool(src).load(max_keyframes=max_keyframes)
     return load_recording(src, poses=poses, every=every, max_keyframes=max_keyframes, progress=progress)
 
 
@@ -252,7 +256,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.set_defaults(func=_cmd_train)
 
     op = sub.add_parser("optimize", help="densify a radar map with posed images by gaussian splatting (Sec. IV)")
-    op.add_argument("--bag", required=True, help="recording (rosbag2 folder) or an LLFF scene folder")
+    op.add_argument("--bag", required=True,
+                    help="recording (rosbag2 folder), map_optimizer_node spool folder, or LLFF scene folder")
     op.add_argument("--out", required=True, type=Path, help="output folder (gaussians, dense map, renders, metrics)")
     op.add_argument("--config", default=None, help="YAML MapOptimizerConfig")
     op.add_argument("--iterations", type=int, default=None)

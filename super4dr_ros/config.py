@@ -5,7 +5,10 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-from super4dr_core.pipeline import PipelineConfig
+from msg_adapters.fields import FieldConfig
+from super4dr_core.mapping.config import MapOptimizerConfig
+from super4dr_core.mapping.gather import GatherConfig
+from super4dr_core.pipeline import ExtrinsicsConfig, FramesConfig, PipelineConfig
 
 
 @dataclass
@@ -17,3 +20,26 @@ class InputConfig:
 @dataclass
 class OdomNodeConfig(PipelineConfig):
     input: InputConfig = field(default_factory=InputConfig)
+
+
+@dataclass
+class MapNodeInputConfig:
+    qos: Literal["sensor_data", "reliable"] = "sensor_data"
+    image_transport: Literal["raw", "compressed", "both"] = "both"  # camera/image_raw and/or .../compressed
+
+
+@dataclass
+class MapNodeConfig:
+    """Parameters of map_optimizer_node (node super4dr_map_optimizer); dotted names mirror these fields."""
+
+    frames: FramesConfig = field(default_factory=FramesConfig)
+    extrinsics: ExtrinsicsConfig = field(default_factory=ExtrinsicsConfig)
+    fields: FieldConfig = field(default_factory=FieldConfig)
+    input: MapNodeInputConfig = field(default_factory=MapNodeInputConfig)
+    keyframes: GatherConfig = field(default_factory=GatherConfig)
+    spool_dir: str = "out/map_optimizer/spool"  # keyframes and scans land here as they arrive (resumed on restart)
+    output_dir: str = "out/map_optimizer"  # each optimization job writes <output_dir>/job_<n>/
+    map_voxel_m: float = 0.3  # the radar map handed to the optimizer (as odom_node's map)
+    max_keyframes: int = 0  # keyframes given to a job (evenly picked; 0: all)
+    status_period_s: float = 1.0
+    optimizer: MapOptimizerConfig = field(default_factory=MapOptimizerConfig)

@@ -1,9 +1,14 @@
-"""`make demo`: replay a recording through odom_node and write trajectory, map, metrics and a plot.
+"""`make demo`: the whole system on a recording, then out/demo/report.md.
+
+Replay (radar, camera) -> odom_node (odometry, radar map) + map_optimizer_node (keyframes gathered while the
+odometry runs) -> `~/optimize` service call -> the dense map on `~/optimized_map` -> report: trajectory vs ground
+truth, error vs distance, odometry metrics, raw and optimized maps (top view, perspective), rendered vs real
+images, map metrics, timings.
 
 Recording: the embedded simulated street (30 s of 4D radar + camera with ground truth, super4dr_core.sim),
 generated on first use and cached in the output folder by scene, seed and version; or any recording given with
---bag (a real one: ../shared/data/vod_radar_xyz/vod_delft_12). A recording folder's extrinsics.yaml, when there,
-is passed to the node as a params file.
+--bag (a real one: ../shared/data/vod_radar_xyz/vod_delft_12; without camera topics the mapping part is skipped).
+A recording folder's extrinsics.yaml, when there, is passed to both nodes as a params file.
 """
 
 from __future__ import annotations
@@ -11,10 +16,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
+
+import numpy as np
 
 DEMO_SCENE = {"scene": "street", "seed": 0, "seconds": 30.0}
 
@@ -32,24 +41,45 @@ def _pick_recording(out: Path, bag: Path | None, seconds: float) -> tuple[Path, 
                   f"{'reused from' if reused else 'generated in'} {path})")
 
 
-def _plot(gt, est, path: Path, title: str) -> None:
-    import matplotlib
+MAP_NODE = "/super4dr_map_optimizer"
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 6))
-    ax.plot(gt.positions[:, 0], gt.positions[:, 1], "k-", label="ground truth")
-    ax.plot(est.positions[:, 0], est.positions[:, 1], "r--", label="super4dr (odom_node)")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.grid(True, alpha=0.3)
-    ax.legend()
-    ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+def _start(cmd: list[str], log: Path) -> subprocess.Popen:
+    return subprocess.Popen(cmd, stdout=open(log, "wb"), stderr=subprocess.STDOUT, start_new_session=True)
+
+
+def _stop(proc: subprocess.Popen | None) -> None:
+    if proc is not None and proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            proc.wait(20)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
+def _wait_optimized(probe, maps: list, status: list, timeout_s: float) -> dict[str, str]:
+    """Spin until the optimized map arrives, with a progress bar fed by ~/status; the last status values."""
+    from tqdm import tqdm
+
+    last: dict[str, str] = {}
+    bar = None
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and not maps:
+        probe.spin_until(lambda: bool(maps) or bool(status), 1.0)
+        while status:
+            last = {kv.key: kv.value for kv in status.pop(0).status[0].values}
+        if last.get("state") == "failed":
+            break
+        if last.get("iterations", "0").isdigit() and int(last["iterations"]) > 0:
+            if bar is None:
+                bar = tqdm(total=int(last["iterations"]), desc="optimize (map_optimizer_node)", unit="it")
+            bar.n = int(last.get("iteration", "0"))
+            bar.set_postfix(loss=last.get("loss"), psnr=last.get("psnr_db"), gaussians=last.get("gaussians"))
+            bar.refresh()
+    if bar is not None:
+        bar.close()
+    return last
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -58,61 +88,151 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--bag", type=Path, default=None, help="recording to replay instead of the default")
     ap.add_argument("--rate", type=float, default=2.0, help="replay rate")
     ap.add_argument("--seconds", type=float, default=DEMO_SCENE["seconds"], help="length of the simulated drive")
+    ap.add_argument("--iterations", type=int, default=600, help="map optimization iterations")
+    ap.add_argument("--max-keyframes", type=int, default=60, help="keyframes given to the optimization")
+    ap.add_argument("--max-gaussians", type=int, default=150_000)
+    ap.add_argument("--no-mapping", action="store_true", help="odometry only")
     args = ap.parse_args(argv)
 
     from super4dr_ros.loopback import apply_loopback_env
 
     apply_loopback_env(int(os.environ.get("ROS_DOMAIN_ID", "77")))
+    from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Odometry
+    from sensor_msgs.msg import PointCloud2
 
     from msg_adapters.builders import odometry_to_pose
+    from msg_adapters.pointcloud import read_points
     from super4dr_core.eval.trajectory import evaluate_odometry
     from super4dr_core.io.bags import BagReader
     from super4dr_core.types import Trajectory
     from super4dr_ros.probe import RosProbe
 
+    t0 = time.monotonic()
+    timings: dict[str, float] = {}
     out = args.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
     bag, what = _pick_recording(out, args.bag, args.seconds)
-    print(f"demo: replaying {what} through odom_node at {args.rate}x", flush=True)
+    timings["recording (simulate or reuse)"] = time.monotonic() - t0
     with BagReader(bag) as reader:
         n_scans = reader.count("/radar/points")
         gt = Trajectory(*reader.odometry("/ground_truth/odom"))
+        names = {t.name for t in reader.topics()}
+    camera = [t for t in ("/camera/image_raw", "/camera/image_raw/compressed", "/camera/camera_info") if t in names]
+    mapping = not args.no_mapping and "/camera/camera_info" in camera and len(camera) >= 2
+    print(f"demo: replaying {what} through odom_node{' and map_optimizer_node' if mapping else ''} at "
+          f"{args.rate}x", flush=True)
 
     bindir = Path(sys.prefix) / "bin"
-    node_log = open(out / "odom_node.log", "wb")
     extrinsics = bag / "extrinsics.yaml" if bag.is_dir() else None
     params = ["--params-file", str(extrinsics)] if extrinsics is not None and extrinsics.exists() else []
-    node = subprocess.Popen([str(bindir / "odom_node"), "--ros-args", *params, "-p", f"output.dir:={out}",
-                             "-p", "input.qos:=reliable"],  # lossless replay
-                            stdout=node_log, stderr=subprocess.STDOUT, start_new_session=True)
+    odom = _start([str(bindir / "odom_node"), "--ros-args", *params, "-p", f"output.dir:={out}",
+                   "-p", "input.qos:=reliable"], out / "odom_node.log")  # reliable: lossless replay
+    mapper = None
+    if mapping:
+        spool = out / "spool"
+        shutil.rmtree(spool, ignore_errors=True)  # a fresh run (a restarted node would resume it)
+        shutil.rmtree(out / "maps", ignore_errors=True)
+        mapper = _start([str(bindir / "map_optimizer_node"), "--ros-args", *params, "-p", f"spool_dir:={spool}",
+                         "-p", f"output_dir:={out / 'maps'}", "-p", "input.qos:=reliable",
+                         "-p", f"optimizer.iterations:={args.iterations}",
+                         "-p", f"optimizer.max_gaussians:={args.max_gaussians}",
+                         "-p", f"max_keyframes:={args.max_keyframes}"], out / "map_optimizer_node.log")
     probe = RosProbe("super4dr_demo")
+    last: dict[str, str] = {}
+    dense = None
     try:
         odoms = probe.record(Odometry, "/odom")
-        if not probe.spin_until(lambda: probe.node.count_publishers("/odom") > 0, 20):
+        maps = probe.record(PointCloud2, f"{MAP_NODE}/optimized_map", latched=True)
+        status = probe.record(DiagnosticArray, f"{MAP_NODE}/status")
+        if not probe.spin_until(lambda: probe.node.count_publishers("/odom") > 0, 30):
             raise RuntimeError(f"odom_node did not come up; see {out / 'odom_node.log'}")
+        if mapping and not probe.spin_until(lambda: probe.node.count_subscribers("/camera/image_raw") > 0
+                                            or probe.node.count_subscribers("/camera/image_raw/compressed") > 0,
+                                            30):
+            raise RuntimeError(f"map_optimizer_node did not come up; see {out / 'map_optimizer_node.log'}")
+        t = time.monotonic()
         replay = subprocess.Popen([str(bindir / "super4dr"), "replay", str(bag), "--rate", str(args.rate),
-                                   "--topics", "/radar/points"], start_new_session=True)
+                                   "--topics", "/radar/points", *(camera if mapping else [])],
+                                  start_new_session=True)
         probe.spin_until(lambda: len(odoms) >= n_scans, n_scans * 0.1 / args.rate + 60)
-        replay.wait(30)
+        replay.wait(60)
+        timings["replay + online odometry"] = time.monotonic() - t
         saved = probe.trigger("/super4dr_odometry/save_map")
         print(f"demo: {saved.message}")
+        if mapping:
+            probe.spin_until(lambda: False, 1.0)  # the last scans and images reach the spool
+            t = time.monotonic()
+            started = probe.trigger(f"{MAP_NODE}/optimize")
+            print(f"demo: {MAP_NODE}/optimize -> {started.message}", flush=True)
+            if not started.success:
+                raise RuntimeError(f"the map optimization did not start: {started.message}")
+            status.clear()
+            last = _wait_optimized(probe, maps, status, 1200.0)
+            timings["map optimization (service call to map)"] = time.monotonic() - t
+            if maps:
+                pts = read_points(maps[0])
+                dense = np.stack([pts["x"], pts["y"], pts["z"]], 1).astype(np.float64)
+                print(f"demo: {MAP_NODE}/optimized_map: {len(dense)} points", flush=True)
+            else:
+                print(f"demo: no optimized map ({last.get('state', 'no status')}: {last.get('message', '')}); "
+                      f"see {out / 'map_optimizer_node.log'}", flush=True)
     finally:
         probe.close()
-        if node.poll() is None:
-            os.killpg(node.pid, signal.SIGINT)
-            node.wait(10)
+        _stop(odom)
+        _stop(mapper)
     stamps, poses = zip(*(odometry_to_pose(m) for m in odoms)) if odoms else ((), ())
     est = Trajectory(list(stamps), list(poses))
     metrics = evaluate_odometry(gt, est).as_dict()
     metrics.update({"recording": str(bag), "scans": n_scans, "odometry_received": len(odoms)})
+    report_maps, map_metrics, reference, job_dir, job_metrics = _maps(out, bag, dense, mapping)
+    if map_metrics:
+        metrics["maps"] = map_metrics
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
-    _plot(gt, est, out / "trajectory.png", f"{bag.name}\nt_rel {metrics['t_rel']:.3f} m/m, "
-                                            f"r_rel {metrics['r_rel']:.3f} deg/m, ATE {metrics['ate_rmse_m']:.2f} m")
-    print(json.dumps(metrics, indent=2))
-    print(f"demo: wrote trajectory.tum, trajectory_kitti.txt, map.ply, config.yaml, metrics.json, trajectory.png "
-          f"in {out}")
-    return 0 if len(odoms) == n_scans else 1
+    timings["total"] = time.monotonic() - t0
+    from super4dr_core.eval.report import write_report
+
+    report = write_report(out, recording=what, gt=gt, est=est, odometry=metrics, maps=report_maps,
+                          map_metrics=map_metrics, reference=reference, job_dir=job_dir, job_metrics=job_metrics,
+                          timings=timings)
+    print(json.dumps({k: v for k, v in metrics.items() if k != "maps"}, indent=2))
+    for name, m in map_metrics.items():
+        print(f"demo: {name}: F-score {m['fscore']:.3f}, Chamfer {m['chamfer_m']:.3f} m, {m['points']} points")
+    print(f"demo: wrote {report} (figures beside it), trajectory.tum, trajectory_kitti.txt, map.ply, config.yaml, "
+          f"metrics.json in {out}; {timings['total'] / 60:.1f} min")
+    ok = len(odoms) == n_scans and (not mapping or dense is not None)
+    return 0 if ok else 1
+
+
+def _maps(out: Path, bag: Path, dense: np.ndarray | None, mapping: bool):
+    """The maps of the report and their metrics against the recording's reference (when it has one)."""
+    from super4dr_core.eval.maps import crop_to_views, evaluate_map
+    from super4dr_core.mapping.export import read_points_colors_ply, read_points_ply
+    from super4dr_core.mapping.spool import KeyframeSpool
+
+    maps: dict = {}
+    metrics: dict = {}
+    raw = read_points_ply(out / "map.ply") if (out / "map.ply").exists() else np.zeros((0, 3))
+    maps["radar map (odom_node)"] = (raw, None)
+    ref_path = bag / "reference_map.ply" if bag.is_dir() else None
+    reference = read_points_ply(ref_path) if ref_path is not None and ref_path.exists() else None
+    jobs = sorted((out / "maps").glob("job_*")) if mapping else []
+    job_dir = jobs[-1] if jobs else None
+    job_metrics = None
+    if job_dir is not None and (job_dir / "metrics.json").exists():
+        job_metrics = json.loads((job_dir / "metrics.json").read_text())
+    if dense is not None and job_dir is not None:
+        pts, cols = read_points_colors_ply(job_dir / "dense_map.ply")
+        maps["optimized map (map_optimizer_node)"] = (pts, cols)
+    if reference is not None and mapping and len(raw):
+        cams = [k.camera for k in KeyframeSpool(out / "spool").keyframes()]
+        ref = crop_to_views(reference, cams)
+        if len(ref):
+            for name, (pts, _) in maps.items():
+                if len(pts):
+                    metrics[name] = evaluate_map(pts, ref).as_dict()
+        reference = ref
+    return maps, metrics, reference, job_dir, job_metrics
 
 
 if __name__ == "__main__":

@@ -1,13 +1,212 @@
-"""map_optimizer_node: placeholder until the map-optimizer issue lands."""
+"""map_optimizer_node (node `super4dr_map_optimizer`): gathers keyframes while odometry runs, optimizes on request.
+
+Subscribes `radar/points` (PointCloud2), `odom` (Odometry, T_odom_base), `camera/image_raw` (Image) and/or
+`camera/image_raw/compressed` (CompressedImage), `camera/camera_info`. Keyframes and radar scans are spooled to
+`spool_dir` as they arrive (a restarted node resumes the spool). Services (std_srvs/Trigger):
+`~/optimize` starts a job in a worker thread and answers at once with the job id and output folder;
+`~/cancel` stops the running job (what it has is exported). Topics: `~/status` (diagnostic_msgs/DiagnosticArray,
+one status with key-values state, iteration, iterations, loss, psnr_db, gaussians, its_per_s, eta_s, keyframes,
+output_dir, ...) every `status_period_s`; `~/optimized_map` (PointCloud2 x y z rgb in the odom frame,
+transient-local) when a job completes.
+"""
 
 from __future__ import annotations
 
-import sys
+import math
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from nav_msgs.msg import Odometry
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
+from std_srvs.srv import Trigger
+
+from msg_adapters import (
+    camera_info_to_intrinsics,
+    compressed_to_numpy,
+    image_to_rgb,
+    odometry_to_pose,
+    pointcloud2_to_scan,
+    stamp_to_ns,
+    xyz_rgb_to_pointcloud2,
+)
+from super4dr_core.errors import Super4DRError
+from super4dr_core.mapping.gather import KeyframeGatherer
+from super4dr_core.mapping.job import MapJob
+from super4dr_core.mapping.spool import KeyframeSpool
+from super4dr_ros.config import MapNodeConfig
+from super4dr_ros.params import declare_config
+
+
+class MapOptimizerNode(Node):
+    """Thin shell: messages into KeyframeGatherer (spool), Trigger services around MapJob."""
+
+    def __init__(self) -> None:
+        super().__init__("super4dr_map_optimizer")
+        self.config: MapNodeConfig = declare_config(self, MapNodeConfig)
+        c = self.config
+        self.spool = KeyframeSpool(c.spool_dir, frame_id=c.frames.odom)
+        self.gatherer = KeyframeGatherer(self.spool, c.keyframes, c.extrinsics.T_base_radar(),
+                                         c.extrinsics.T_radar_camera())
+        self.intrinsics = None
+        self.job: MapJob | None = None
+        self._published_job: str | None = None
+        self._jobs_started = self._existing_jobs()
+        if c.input.qos == "reliable":
+            in_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+        else:
+            in_qos = qos_profile_sensor_data
+        self.create_subscription(PointCloud2, "radar/points", self.on_cloud, in_qos)
+        self.create_subscription(Odometry, "odom", self.on_odom, QoSProfile(depth=200))
+        self.create_subscription(CameraInfo, "camera/camera_info", self.on_info, in_qos)
+        if c.input.image_transport in ("raw", "both"):
+            self.create_subscription(Image, "camera/image_raw", self.on_image, in_qos)
+        if c.input.image_transport in ("compressed", "both"):
+            self.create_subscription(CompressedImage, "camera/image_raw/compressed", self.on_compressed, in_qos)
+        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                             reliability=ReliabilityPolicy.RELIABLE)
+        self.map_pub = self.create_publisher(PointCloud2, "~/optimized_map", latched)
+        self.status_pub = self.create_publisher(DiagnosticArray, "~/status", 10)
+        self.create_service(Trigger, "~/optimize", self.on_optimize)
+        self.create_service(Trigger, "~/cancel", self.on_cancel)
+        self.create_timer(max(c.status_period_s, 0.05), self.on_timer)
+        resumed = f", resumed {len(self.spool)} keyframes and {self.spool.scans} scans" if len(self.spool) else ""
+        self.get_logger().info(f"super4dr map optimizer: spool {self.spool.path}{resumed}; "
+                               f"optimizer {c.optimizer.strategy}, {c.optimizer.iterations} iterations")
+
+    def _existing_jobs(self) -> int:
+        out = Path(self.config.output_dir)
+        return len(list(out.glob("job_*"))) if out.exists() else 0
+
+    # --- gathering -------------------------------------------------------------------------------------------
+    def on_odom(self, msg: Odometry) -> None:
+        stamp, T = odometry_to_pose(msg)
+        self._guard(self.gatherer.add_pose, stamp, T)
+
+    def on_cloud(self, msg: PointCloud2) -> None:
+        try:
+            scan = pointcloud2_to_scan(msg, self.config.fields)
+        except Super4DRError as err:
+            self.get_logger().error(f"dropping a radar cloud: {err}")
+            return
+        self._guard(self.gatherer.add_scan, scan.stamp_ns, scan.xyz)
+
+    def on_info(self, msg: CameraInfo) -> None:
+        if self.intrinsics is None:
+            self.intrinsics = camera_info_to_intrinsics(msg)
+            self.get_logger().info(f"camera {self.intrinsics.width}x{self.intrinsics.height}, "
+                                   f"fx {self.intrinsics.fx:.1f}")
+
+    def on_image(self, msg: Image) -> None:
+        self._add_image(stamp_to_ns(msg.header.stamp), image_to_rgb(msg))
+
+    def on_compressed(self, msg: CompressedImage) -> None:
+        self._add_image(stamp_to_ns(msg.header.stamp), compressed_to_numpy(msg))
+
+    def _add_image(self, stamp_ns: int, image: np.ndarray) -> None:
+        if self.intrinsics is None:
+            return  # no intrinsics yet: the image cannot be posed
+        i = self.intrinsics
+        if image.shape[:2] != (i.height, i.width):
+            self.get_logger().error(f"image {image.shape[1]}x{image.shape[0]} does not match camera_info "
+                                    f"{i.width}x{i.height}: dropped")
+            return
+        self._guard(self.gatherer.add_image, stamp_ns, image, i.K, i.width, i.height)
+
+    def _guard(self, fn, *args) -> None:
+        try:
+            fn(*args)
+        except Super4DRError as err:  # a spool that cannot be written: say so, keep running
+            self.get_logger().error(str(err))
+
+    # --- jobs ------------------------------------------------------------------------------------------------
+    def on_optimize(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if self.job is not None and not self.job.finished:
+            response.success, response.message = False, f"job {self.job.job_id} is running"
+            return response
+        if len(self.spool) == 0:
+            response.success, response.message = False, "no keyframes gathered yet"
+            return response
+        job_id = f"{self._jobs_started:03d}"
+        self._jobs_started += 1
+        out = Path(self.config.output_dir) / f"job_{job_id}"
+        self.job = MapJob(job_id, self.spool, self.config.optimizer, out, voxel_size_m=self.config.map_voxel_m,
+                          max_keyframes=self.config.max_keyframes).start()
+        self.get_logger().info(f"job {job_id}: started on {len(self.spool)} keyframes -> {out}")
+        response.success, response.message = True, f"job {job_id} started; output {out}"
+        return response
+
+    def on_cancel(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        if self.job is None or self.job.finished:
+            response.success, response.message = False, "no job is running"
+            return response
+        self.job.cancel()
+        response.success, response.message = True, f"job {self.job.job_id} cancelled"
+        return response
+
+    def on_timer(self) -> None:
+        self.publish_status()
+        job = self.job
+        if job is not None and job.finished and self._published_job != job.job_id:
+            self._published_job = job.job_id
+            st = job.status()
+            if job.dense_points is not None:
+                stamp = self.get_clock().now().nanoseconds
+                self.map_pub.publish(xyz_rgb_to_pointcloud2(job.dense_points, job.dense_colors, stamp,
+                                                            self.config.frames.odom))
+            log = self.get_logger().info if st.state != "failed" else self.get_logger().error
+            log(f"job {job.job_id} {st.state}: {st.message}")
+
+    def publish_status(self) -> None:
+        g = self.gatherer.stats
+        values = {"keyframes_gathered": g.keyframes, "scans_gathered": g.scans, "dropped": g.dropped}
+        level, state = DiagnosticStatus.OK, "idle"
+        if self.job is not None:
+            st = self.job.status()
+            state = st.state
+            values.update({k: v for k, v in st.as_dict().items() if k != "state"})
+            if st.state == "failed":
+                level = DiagnosticStatus.ERROR
+        msg = DiagnosticArray()
+        msg.header.stamp = self.get_clock().now().to_msg()
+        status = DiagnosticStatus(level=level, name=self.get_name(), hardware_id="super4dr", message=state)
+        status.values = [KeyValue(key="state", value=state)] + [
+            KeyValue(key=k, value=_fmt(v)) for k, v in values.items()]
+        msg.status = [status]
+        self.status_pub.publish(msg)
+
+    def shutdown(self) -> None:
+        if self.job is not None and not self.job.finished:
+            self.job.cancel()
+            self.job.join(30.0)
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else f"{v:.4g}"
+    return str(v)
 
 
 def main(args: list[str] | None = None) -> None:
-    sys.stderr.write("map_optimizer_node: not implemented yet (the gaussian map optimizer comes with its own issue)\n")
-    raise SystemExit(1)
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = MapOptimizerNode()
+        rclpy.spin(node)
+    except Super4DRError as err:
+        rclpy.logging.get_logger("super4dr_map_optimizer").fatal(str(err))
+        raise SystemExit(2) from None
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.shutdown()
+            node.destroy_node()
+        rclpy.try_shutdown()
 
 
 if __name__ == "__main__":

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 
 class RosProbe:
@@ -20,12 +21,14 @@ class RosProbe:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
 
-    def record(self, msg_type: type, topic: str) -> list[Any]:
-        """A list that fills with every message of `topic` (reliable, keep all) while the probe spins."""
-        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    def record(self, msg_type: type, topic: str, *, latched: bool = False) -> list[Any]:
+        """A list that fills with every message of `topic` (reliable, keep all; `latched`: transient local, for
+        topics that publish once, such as a map) while the probe spins."""
+        from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
         got: list[Any] = []
-        qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
         self.node.create_subscription(msg_type, topic, got.append, qos)
         return got
 

@@ -1,5 +1,6 @@
-"""`make demo`'s entry point on the embedded simulated drive (shortened): the recording is generated, then
-reused from the cache; every output file; metrics against the ground truth."""
+"""`make demo`'s entry point on the embedded simulated drive (shortened, few iterations): the recording is generated,
+then reused from the cache; odom_node and map_optimizer_node; every output file and the report; metrics against the
+ground truth."""
 
 from __future__ import annotations
 
@@ -11,12 +12,14 @@ from proc_helpers import run
 
 def test_demo_simulates_replays_and_reports(tmp_path):
     out = tmp_path / "demo"
-    cmd = [sys.executable, "-m", "super4dr_ros.demo", "--seconds", "8", "--rate", "4", "--out", str(out)]
+    cmd = [sys.executable, "-m", "super4dr_ros.demo", "--seconds", "8", "--rate", "4", "--out", str(out),
+           "--iterations", "60", "--max-keyframes", "12"]
     r = run(cmd, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "generated in" in r.stdout
     for name in ("trajectory.tum", "trajectory_kitti.txt", "map.ply", "config.yaml", "metrics.json",
-                 "trajectory.png", "odom_node.log"):
+                 "trajectory.png", "odom_node.log", "map_optimizer_node.log", "report.md", "error_vs_distance.png",
+                 "maps_top.png", "maps_perspective.png"):
         assert (out / name).stat().st_size > 0, name
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["odometry_received"] == metrics["scans"] == 120
@@ -24,6 +27,14 @@ def test_demo_simulates_replays_and_reports(tmp_path):
     assert (out / "trajectory.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # the node got the recording's extrinsics (radar on the front bumper)
     assert "3.6" in (out / "config.yaml").read_text()
+    # the optimizer node ran a job on the gathered keyframes and the report shows both maps and the renders
+    assert set(metrics["maps"]) == {"radar map (odom_node)", "optimized map (map_optimizer_node)"}
+    assert all(m["fscore"] > 0 for m in metrics["maps"].values())
+    assert (out / "maps" / "job_000" / "gaussians.ply").exists()
+    report = (out / "report.md").read_text()
+    for needle in ("## Odometry", "## Maps", "## Map optimization", "## Timings", "![render](renders/"):
+        assert needle in report, needle
+    assert list((out / "renders").glob("view_*.png"))
 
     r = run(cmd, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -100,3 +101,44 @@ def test_fern_photos_with_a_sparsified_sfm_map(tmp_path):
     res = MapOptimizer(cfg).run(inp.points, inp.keyframes)
     assert res.history[-1]["psnr"] > res.history[0]["psnr"] + 2.0  # the poses and the map agree with the photos
     assert len(res.gaussians) > len(inp.points)
+
+
+def test_map_job_on_a_spool_reports_progress_and_cancels(small_input, tmp_path):
+    from super4dr_core.mapping.job import MapJob
+    from super4dr_core.mapping.spool import KeyframeSpool
+
+    spool = KeyframeSpool(tmp_path / "spool")
+    for kf in small_input.keyframes[:12]:
+        spool.add_keyframe(kf.image, kf.camera, kf.stamp_ns)
+    spool.add_points(small_input.points)
+    cfg = from_dict(MapOptimizerConfig, {"iterations": 40})
+    job = MapJob("000", spool, cfg, tmp_path / "job").start()
+    assert job.join(240)
+    st = job.status()
+    assert st.state == "done" and st.iteration == 40 and st.keyframes == 12 and st.gaussians > 0, st
+    assert job.dense_points is not None and len(job.dense_points) == job.metrics["dense_points"]
+    assert (tmp_path / "job" / "gaussians.ply").exists()
+    # the same spool through the offline CLI
+    rc = main(["optimize", "--bag", str(tmp_path / "spool"), "--out", str(tmp_path / "cli"), "--iterations", "10",
+               "--quiet"])
+    assert rc == 0 and (tmp_path / "cli" / "dense_map.ply").exists()
+
+    slow = MapJob("001", spool, from_dict(MapOptimizerConfig, {"iterations": 100_000}), tmp_path / "job1").start()
+    deadline = time.monotonic() + 120
+    while slow.status().iteration < 10 and time.monotonic() < deadline:
+        time.sleep(0.1)
+    slow.cancel()
+    assert slow.join(60)
+    st = slow.status()
+    assert st.state == "cancelled" and 10 <= st.iteration < 100_000, st
+    assert (tmp_path / "job1" / "dense_map.ply").exists()  # what it had is exported
+
+
+def test_map_job_without_keyframes_fails_with_a_reason(tmp_path):
+    from super4dr_core.mapping.job import MapJob
+    from super4dr_core.mapping.spool import KeyframeSpool
+
+    job = MapJob("000", KeyframeSpool(tmp_path / "s"), MapOptimizerConfig(iterations=5), tmp_path / "o").start()
+    assert job.join(30)
+    st = job.status()
+    assert st.state == "failed" and "no keyframes" in st.message

@@ -129,6 +129,10 @@ def test_resplit_and_interpolation():
                            generator=torch.Generator().manual_seed(0))
     assert new_m.shape == (4, 3) and torch.allclose(new_s, torch.full((4, 3), 0.4))
     assert float((new_m - means[0]).norm(dim=1).max()) < 4.0  # offsets ~ N(0, 1 m: the nearest neighbour)
+    flat = torch.tensor([[0.5, 0.5, 0.01]]).repeat(3, 1)  # a flat gaussian re-splits within its own extent
+    new_m, _ = resplit(means, quats, flat, torch.tensor([0]).repeat(50), copies=4, decay=0.5,
+                       generator=torch.Generator().manual_seed(0))
+    assert float(new_m[:, 2].abs().max()) < 0.06 and float(new_m[:, :2].abs().max()) > 0.5
     square = np.array([[0.0, 0, 0], [0.4, 0, 0], [0.0, 0.4, 0], [0.4, 0.4, 0]])
     cols = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0], [1.0, 1.0, 1.0]])
     centres, c, s = interpolate(square, cols, k=3, d_max=0.6, min_gap=0.05)
@@ -194,9 +198,17 @@ def test_radar_growth_keeps_the_sky_mask_through_edits():
     out = gs.render(cam)
     strat.step_pre_backward(out)
     out.rgb.sum().backward()
-    strat.step_post_backward(gs, opts, state, 1, out, ctx)
+    report = strat.step_post_backward(gs, opts, state, 1, out, ctx)
     mask = RadarGrowth.sky_mask(state)
     assert mask[:2].all() and not mask[2:4].any()
+    # sky completion: far gaussians behind the 2D sky, in the 3D sky mask from the start
+    assert report["sky"] > 0 and len(gs) == 4 + report["sky"] and mask[4:].all()
+    depth = gs.means.detach().numpy()[4:, 0]  # the camera looks along +x
+    assert np.all(depth > 2.0 * 10.0)
+    out = gs.render(cam)
+    strat.step_pre_backward(out)
+    again = strat.step_post_backward(gs, opts, state, 2, out, ctx)
+    assert "sky" not in again  # each view once
     ops.duplicate(gs, opts, state, torch.tensor([True] + [False] * (len(gs) - 1)))
     assert bool(RadarGrowth.sky_mask(state)[-1])  # a clone of a sky gaussian is a sky gaussian
     from super4dr_core.errors import ConfigError

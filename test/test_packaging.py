@@ -33,9 +33,24 @@ def test_ament_index_knows_the_package():
     assert (share / "config" / "fastdds_loopback.xml").exists()
 
 
-def test_map_optimizer_placeholder_says_not_implemented():
-    r = run([str(PREFIX / "lib" / "super4dr_ros" / "map_optimizer_node")])
-    assert r.returncode == 1 and "not implemented yet" in r.stderr
+def test_map_optimizer_parameter_file_and_rviz_config_are_installed_and_valid():
+    import yaml
+
+    from super4dr_core.config import load_yaml
+    from super4dr_ros.config import MapNodeConfig
+
+    share = PREFIX / "share" / "super4dr_ros"
+    cfg = load_yaml(MapNodeConfig, share / "config" / "map_optimizer.yaml")
+    assert cfg.optimizer.strategy == "radar" and cfg.keyframes.min_distance_m == 1.0
+    rviz = yaml.safe_load((share / "rviz" / "super4dr.rviz").read_text())
+    topics = {d.get("Topic", {}).get("Value") for d in rviz["Visualization Manager"]["Displays"]}
+    assert {"/odom", "/path", "/map", "/super4dr_map_optimizer/optimized_map"} <= topics
+
+
+def test_map_optimizer_node_reports_a_bad_parameter_in_one_line(tmp_path):
+    r = run([str(PREFIX / "lib" / "super4dr_ros" / "map_optimizer_node"), "--ros-args",
+             "-p", "optimizer.strategy:=fancy", "-p", f"spool_dir:={tmp_path / 'spool'}"], timeout=60)
+    assert r.returncode == 2 and "strategy must be 'radar' or 'vanilla'" in (r.stderr + r.stdout)
 
 
 def test_core_never_imports_rclpy():
@@ -53,7 +68,7 @@ def test_core_never_imports_rclpy():
 def test_package_xml_declares_runtime_dependencies():
     xml = (ROOT / "package.xml").read_text()
     assert '<package format="3">' in xml
-    for dep in ("rclpy", "sensor_msgs", "nav_msgs", "geometry_msgs", "std_srvs", "python3-numpy"):
+    for dep in ("rclpy", "sensor_msgs", "nav_msgs", "geometry_msgs", "std_srvs", "diagnostic_msgs", "python3-numpy"):
         assert f"<exec_depend>{dep}</exec_depend>" in xml
 
 

@@ -70,6 +70,7 @@ class MapOptimizerConfig:
     lr_sh: float = 2.5e-3
     background: str = "learned"  # learned (one colour, optimized with the gaussians), black or white
     min_map_opacity: float = 0.02  # gaussians below are left out of the dense map
+    max_gaussians: int = 300_000  # growth stops at this count (memory and time)
     threads: int = 0  # torch/numba threads (0: all cores)
     modules: ModulesConfig = field(default_factory=ModulesConfig)
     loss: LossConfig = field(default_factory=LossConfig)

@@ -40,6 +40,15 @@ def write_points_colors_ply(path: str | Path, points: np.ndarray, colors: np.nda
     PlyData([PlyElement.describe(v, "vertex")]).write(str(path))
 
 
+def read_points_colors_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3) points and (N, 3) colours in [0, 1] of a PLY written by `write_points_colors_ply`."""
+    from plyfile import PlyData
+
+    v = PlyData.read(str(path))["vertex"]
+    pts = np.stack([v["x"], v["y"], v["z"]], axis=1).astype(np.float64)
+    return pts, np.stack([v["red"], v["green"], v["blue"]], axis=1).astype(np.float64) / 255.0
+
+
 def write_gaussians_ply(path: str | Path, params: dict[str, np.ndarray], mask: np.ndarray | None = None) -> None:
     """Gaussians in the 3DGS PLY layout that splat viewers read: x y z, nx ny nz, f_dc_0..2, f_rest_*
     (channel-major), opacity (logit), scale_0..2 (log), rot_0..3 (w x y z). One-channel (thermal) colours are

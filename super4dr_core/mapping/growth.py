@@ -172,7 +172,10 @@ def ground_completion(centres: np.ndarray, depth: np.ndarray, image: np.ndarray,
 def resplit(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, idx: torch.Tensor, *, copies: int = 4,
             decay: float = 0.5, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Geometry-aware re-split (Eq. 26-27): M offsets ~ N(0, S^) with S^ the distance to the nearest gaussian,
-    rotated by R_i; scales decayed by alpha. Returns (new means (M*I, 3), new scales (M*I, 3))."""
+    rotated by R_i; scales decayed by alpha. Returns (new means (M*I, 3), new scales (M*I, 3)).
+
+    Along each principal axis the offset's spread is also capped by the gaussian's own scale, so a flat gaussian
+    re-splits within its surface and none is thrown further than the extent it already covered."""
     from scipy.spatial import cKDTree
 
     pts = means.detach().cpu().numpy()
@@ -180,7 +183,8 @@ def resplit(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, idx:
     s_hat = torch.as_tensor(dist[:, 1], dtype=means.dtype)
     rep = idx.repeat(copies)
     R = quat_to_rotmat(quats.detach()[rep])
-    offsets = torch.randn(len(rep), 3, generator=generator) * s_hat.repeat(copies)[:, None]
+    spread = torch.minimum(s_hat.repeat(copies)[:, None], scales.detach()[rep])
+    offsets = torch.randn(len(rep), 3, generator=generator, dtype=means.dtype) * spread
     new_means = means.detach()[rep] + (R @ offsets[..., None]).squeeze(-1)
     return new_means, scales.detach()[rep] * decay
 

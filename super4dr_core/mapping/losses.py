@@ -42,15 +42,17 @@ def photometric_loss(rendered: torch.Tensor, target: torch.Tensor, *, ssim_lambd
 
 
 def depth_loss(rendered_depth: torch.Tensor, alpha: torch.Tensor, prior: torch.Tensor,
-               valid: torch.Tensor | None = None, *, min_alpha: float = 0.5) -> torch.Tensor:
-    """L_d: mean |D - D^| over pixels with a valid prior and a covered render (D^ = composited depth / alpha)."""
+               valid: torch.Tensor | None = None, *, min_alpha: float = 0.5, relative: bool = True) -> torch.Tensor:
+    """L_d: mean |D - D^| over pixels with a valid prior and a covered render (D^ = composited depth / alpha);
+    `relative` divides each error by the prior depth (a metric prior then weighs near and far pixels alike)."""
     mask = (alpha.detach() > min_alpha) & torch.isfinite(prior) & (prior > 0)
     if valid is not None:
         mask &= valid
     if not mask.any():
         return rendered_depth.sum() * 0.0
     d = rendered_depth / alpha.clamp_min(1e-6)
-    return (d[mask] - prior[mask]).abs().mean()
+    err = (d[mask] - prior[mask]).abs()
+    return (err / prior[mask] if relative else err).mean()
 
 
 def normal_loss(rendered_normal: torch.Tensor, alpha: torch.Tensor, prior: torch.Tensor,

@@ -85,14 +85,14 @@ class MapOptimizer:
         kwargs: dict[str, Any] = {"refine_start_iter": max(1, min(100, n // 10)), "refine_every": every,
                                   "refine_stop_iter": int(n * 0.75),
                                   "reset_every": n // 2 if n >= 2000 else n + 1,  # short runs cannot recover
-                                  "seed": c.seed}
+                                  "seed": c.seed, "max_gaussians": c.max_gaussians}
         if c.strategy == "vanilla":
             cls: type[Vanilla3DGS] = Vanilla3DGS
         else:
             cls = RadarGrowth
             kwargs.update(ground_completion=m.ground_completion, ga_densification=m.ga_densification,
                           sky_decoupling=m.sky_decoupling, nb_pruning=m.nb_pruning,
-                          ground_stop_iter=n // 2, ground_every=max(1, min(10, n // 20)))
+                          ground_stop_iter=n // 2)
         names = {f.name for f in fields(cls)}
         unknown = sorted(set(c.densify) - names)
         if unknown:
@@ -172,8 +172,8 @@ class MapOptimizer:
             if m.depth_normal_loss:
                 not_sky = None if sky is None else torch.from_numpy(~sky)
                 if depth is not None:
-                    loss = loss + c.loss.depth_weight / scale * depth_loss(out.depth, out.alpha,
-                                                                           torch.from_numpy(depth), not_sky)
+                    loss = loss + c.loss.depth_weight * depth_loss(out.depth, out.alpha, torch.from_numpy(depth),
+                                                                   not_sky)
                 if normals is not None:
                     loss = loss + c.loss.normal_weight * normal_loss(out.normal, out.alpha,
                                                                      torch.from_numpy(normals), not_sky)

@@ -133,7 +133,7 @@ class RadarGrowth(Vanilla3DGS):
     sky_decoupling: bool = True
     nb_pruning: bool = True
     # ground completion (Eq. 24-25)
-    ground_every: int = 10  # a view not yet completed is completed at the next multiple of this
+    ground_every: int = 1  # a view not yet completed is completed at the next multiple of this (1: when first drawn)
     ground_stop_iter: int = 1000
     ground_voxel_m: float = 0.15
     ground_max_depth_m: float = 40.0
@@ -149,19 +149,30 @@ class RadarGrowth(Vanilla3DGS):
     # neighbourhood-based pruning (Eq. 31)
     nb_k: int = 4
     nb_tau_d: float = 0.02  # of the scene scale (mean distance to the k nearest gaussians)
+    # sky completion (with sky decoupling): each view's 2D sky gets gaussians far behind the scene, in the 3D sky
+    # mask from the start (rendered, never in the map); the radar map has nothing up there to grow from
+    sky_completion: bool = True
+    sky_stride_px: int = 4
+    sky_depth: float = 3.0  # x the scene scale
 
     def initialize_state(self, n: int, scene_scale: float) -> dict[str, Any]:
         st = super().initialize_state(n, scene_scale)
-        st.update({"sky_hits": torch.zeros(n), "sky_seen": torch.zeros(n), "ground_done": set()})
+        st.update({"sky_hits": torch.zeros(n), "sky_seen": torch.zeros(n), "sky_fixed": torch.zeros(n),
+                   "ground_done": set(), "sky_done": set()})
         return st
 
     @staticmethod
     def sky_mask(state: dict) -> torch.Tensor:
-        """The 3D sky mask: gaussians whose centre fell on the 2D sky mask in most views that saw them."""
-        return (state["sky_seen"] > 0) & (state["sky_hits"] > 0.5 * state["sky_seen"])
+        """The 3D sky mask: gaussians whose centre fell on the 2D sky mask in most views that saw them, and those
+        made by sky completion (and their descendants)."""
+        voted = (state["sky_seen"] > 0) & (state["sky_hits"] > 0.5 * state["sky_seen"])
+        return voted | (state["sky_fixed"] > 0) if "sky_fixed" in state else voted
 
     def step_post_backward(self, gaussians, optimizers, state, step, out, ctx) -> dict[str, int]:
         report = super().step_post_backward(gaussians, optimizers, state, step, out, ctx)
+        if (self.sky_decoupling and self.sky_completion and ctx.sky is not None
+                and ctx.index not in state["sky_done"] and step <= self.ground_stop_iter):
+            report["sky"] = self._complete_sky(gaussians, optimizers, state, ctx)
         if self.sky_decoupling and ctx.sky is not None:
             from super4dr_core.mapping.separation import sky_votes
 
@@ -196,15 +207,50 @@ class RadarGrowth(Vanilla3DGS):
                                                               quats=quats))
         return len(pts)
 
+    def _complete_sky(self, gaussians, optimizers, state, ctx) -> int:
+        from scipy.spatial import cKDTree
+
+        from super4dr_core.mapping.growth import new_gaussians
+
+        state["sky_done"].add(ctx.index)
+        room = self.max_gaussians - len(gaussians)
+        cam, k = ctx.keyframe.camera, max(1, self.sky_stride_px)
+        grid = np.zeros_like(ctx.sky)
+        grid[k // 2::k, k // 2::k] = True
+        v, u = np.nonzero(grid & ctx.sky)
+        if not len(v) or room <= 0:
+            return 0
+        depth = self.sky_depth * state["scene_scale"]
+        rays, origin = cam.rays()
+        pts = origin + rays[v, u] * depth
+        scale = 0.6 * k * depth / cam.K[0, 0]
+        sky_now = self.sky_mask(state)
+        if bool(sky_now.any()):  # overlapping views: where sky gaussians already are, add none
+            dist, _ = cKDTree(gaussians.means.detach().numpy()[sky_now.numpy()]).query(pts, k=1)
+            keep = dist > 1.5 * scale
+            pts, v, u = pts[keep], v[keep], u[keep]
+        pts, v, u = pts[:room], v[:room], u[:room]
+        if not len(pts):
+            return 0
+        new = new_gaussians(pts, ctx.keyframe.image[v, u], np.full(len(pts), scale), sh_degree=gaussians.sh_degree,
+                            opacity=0.5)
+        ones = torch.ones(len(pts))
+        ops.append(gaussians, optimizers, state, new, {"sky_seen": ones, "sky_hits": ones, "sky_fixed": ones})
+        return len(pts)
+
     def _grow(self, gaussians, optimizers, state, step, ctx) -> dict[str, int]:
         report = super()._grow(gaussians, optimizers, state, step, ctx)
         if not self.ga_densification:
             return report
         from super4dr_core.mapping.growth import interpolate, new_gaussians, resplit
 
-        # re-split: gaussians still large after the binary split become M smaller ones around them
-        large = gaussians.scales().max(dim=1).values > self.resplit_scale * state["scene_scale"]
-        large &= self._not_sky(state, len(gaussians))
+        # re-split: the children of this step's binary split (appended last) that are still large become M
+        # smaller ones around them
+        n = len(gaussians)
+        children = torch.zeros(n, dtype=torch.bool)
+        children[n - 2 * report.get("split", 0):] = True
+        large = children & (gaussians.scales().max(dim=1).values > self.resplit_scale * state["scene_scale"])
+        large &= self._not_sky(state, n)
         idx = torch.nonzero(large).squeeze(1)
         room = self.max_gaussians - len(gaussians)
         if len(idx) and room > len(idx) * (self.resplit_copies - 1):
@@ -232,13 +278,16 @@ class RadarGrowth(Vanilla3DGS):
 
     def _prune_large(self, gaussians, state, step) -> torch.Tensor:
         if not self.nb_pruning:
-            return super()._prune_large(gaussians, state, step)
-        from super4dr_core.mapping.separation import neighbourhood_prune_mask
+            big = super()._prune_large(gaussians, state, step)
+        else:
+            from super4dr_core.mapping.separation import neighbourhood_prune_mask
 
-        s = state["scene_scale"]
-        return neighbourhood_prune_mask(gaussians.means, gaussians.scales().max(dim=1).values, state["radii"],
-                                        k=self.nb_k, tau_d=self.nb_tau_d * s, tau_s=self.prune_scale3d * s,
-                                        tau_r=self.prune_scale2d)
+            s = state["scene_scale"]
+            big = neighbourhood_prune_mask(gaussians.means, gaussians.scales().max(dim=1).values, state["radii"],
+                                           k=self.nb_k, tau_d=self.nb_tau_d * s, tau_s=self.prune_scale3d * s,
+                                           tau_r=self.prune_scale2d)
+        # far sky gaussians are large by design (and never in the map): only the opacity prunes them
+        return big & ~self.sky_mask(state) if self.sky_decoupling and self.sky_completion else big
 
 
 def make_strategy(name: str, **kwargs: Any) -> Vanilla3DGS:

@@ -13,7 +13,7 @@ T_MIN = 1e-4  # early stop: a pixel is done when its transmittance would drop be
 POWER_MIN = -5.55  # below log(1/255): alpha < 1/255 for any opacity <= 1, so exp() is skipped
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def bin_gaussians(means2d, radii, depths, tile, tiles_x, tiles_y):
     """Intersections of gaussians with tiles, sorted by (tile, depth): (gaussian ids, tile start offsets)."""
     n = means2d.shape[0]
@@ -53,7 +53,7 @@ def bin_gaussians(means2d, radii, depths, tile, tiles_x, tiles_y):
     return gid, offsets
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def gather(means2d, conics, opacities, features, gid):
     """Per-intersection copies in (tile, depth) order, so each pixel reads its tile's gaussians contiguously."""
     m = gid.shape[0]
@@ -69,7 +69,7 @@ def gather(means2d, conics, opacities, features, gid):
     return g
 
 
-@njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
+@njit(parallel=True, cache=True, fastmath=True, error_model="numpy", nogil=True)
 def rasterize_forward(sorted_g, offsets, width, height, tile, tiles_x):
     """Composite features front to back: (H, W, F) features, (H, W) final transmittance, (H, W) last index + 1.
 
@@ -112,7 +112,7 @@ def rasterize_forward(sorted_g, offsets, width, height, tile, tiles_x):
     return out, final_t, last
 
 
-@njit(parallel=True, cache=True, fastmath=True, error_model="numpy")
+@njit(parallel=True, cache=True, fastmath=True, error_model="numpy", nogil=True)
 def rasterize_backward(sorted_g, offsets, width, height, tile, tiles_x, final_t, last, grad_out, grad_alpha):
     """Per-intersection gradients (M, 6 + F): d/d mean (2), conic (3), opacity, features (F).
 
@@ -180,7 +180,7 @@ def rasterize_backward(sorted_g, offsets, width, height, tile, tiles_x, final_t,
     return grad
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def reduce_gradients(grad, gid, n):
     """Sum per-intersection gradients (M, D) into per-gaussian ones (n, D)."""
     out = np.zeros((n, grad.shape[1]), grad.dtype)

@@ -22,7 +22,7 @@ class Camera:
 
     @classmethod
     def from_pose(cls, K: np.ndarray, T_world_camera: np.ndarray, width: int, height: int) -> Camera:
-        return cls(np.asarray(K, np.float64), np.linalg.inv(np.asarray(T_world_camera, np.float64)),
+        return cls(np.array(K, np.float64), np.linalg.inv(np.asarray(T_world_camera, np.float64)),
                    int(width), int(height))
 
     @property

@@ -1,0 +1,216 @@
+"""Keyframe spool: the map optimizer's inputs written to disk as they arrive, so a crash or restart loses none.
+
+Layout of a spool folder::
+
+    spool.json                      version, frame of the poses
+    keyframes/kf_000000.png         the image (8-bit RGB or mono)
+    keyframes/kf_000000.json        stamp_ns, K, width, height, T_world_camera (written last: its presence commits)
+    radar/scan_000000.npy           (N, 3) float32 radar points of one scan in the world frame
+
+Every file is written under a temporary name and renamed into place, so a reader (or a restarted node) never sees
+half a keyframe. `KeyframeSelector` decides which images become keyframes (distance, angle or time since the last).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from super4dr_core.errors import Super4DRError
+from super4dr_core.mapping.gaussians import Keyframe
+from super4dr_core.mapping.render import Camera
+
+__all__ = ["KeyframeSelector", "KeyframeSpool", "SpoolError"]
+
+SPOOL_VERSION = 1
+
+
+class SpoolError(Super4DRError):
+    """A spool folder that cannot be read or written."""
+
+
+@dataclass
+class KeyframeSelector:
+    """An image becomes a keyframe when the camera moved `min_distance_m`, turned `min_angle_deg` or
+    `max_interval_s` passed since the last keyframe (0 disables a criterion; the first image always counts)."""
+
+    min_distance_m: float = 1.0
+    min_angle_deg: float = 10.0
+    max_interval_s: float = 5.0
+    _last: tuple[int, np.ndarray] | None = None
+
+    def accept(self, stamp_ns: int, T_world_camera: np.ndarray) -> bool:
+        if self._last is None:
+            self._last = (stamp_ns, T_world_camera)
+            return True
+        s0, T0 = self._last
+        dist = float(np.linalg.norm(T_world_camera[:3, 3] - T0[:3, 3]))
+        cos = (np.trace(T0[:3, :3].T @ T_world_camera[:3, :3]) - 1.0) / 2.0
+        angle = float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+        dt = (stamp_ns - s0) * 1e-9
+        ok = ((self.min_distance_m > 0 and dist >= self.min_distance_m)
+              or (self.min_angle_deg > 0 and angle >= self.min_angle_deg)
+              or (self.max_interval_s > 0 and dt >= self.max_interval_s))
+        if ok:
+            self._last = (stamp_ns, T_world_camera)
+        return ok
+
+    def resume(self, stamp_ns: int, T_world_camera: np.ndarray) -> None:
+        """Continue from a keyframe already in a spool."""
+        self._last = (stamp_ns, T_world_camera)
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+class KeyframeSpool:
+    """Append keyframes and radar points to a folder; read them back as keyframes and a radar map.
+
+    Opening an existing spool resumes it: new keyframes and scans continue its numbering."""
+
+    def __init__(self, path: str | Path, *, frame_id: str = "odom") -> None:
+        self.path = Path(path)
+        self.kf_dir = self.path / "keyframes"
+        self.radar_dir = self.path / "radar"
+        try:
+            self.kf_dir.mkdir(parents=True, exist_ok=True)
+            self.radar_dir.mkdir(parents=True, exist_ok=True)
+            meta = self.path / "spool.json"
+            if meta.exists():
+                info = json.loads(meta.read_text())
+                if info.get("version") != SPOOL_VERSION:
+                    raise SpoolError(f"{self.path}: spool version {info.get('version')}, expected {SPOOL_VERSION}")
+                self.frame_id = str(info.get("frame_id", frame_id))
+            else:
+                self.frame_id = frame_id
+                _atomic_write(meta, json.dumps({"version": SPOOL_VERSION, "frame_id": frame_id}).encode())
+        except OSError as err:
+            raise SpoolError(f"cannot open the spool {self.path}: {err}") from err
+        self._n_kf = self._next_index(self.kf_dir, "kf_", ".json")
+        self._n_scan = self._next_index(self.radar_dir, "scan_", ".npy")
+
+    @staticmethod
+    def is_spool(path: str | Path) -> bool:
+        return (Path(path) / "spool.json").exists()
+
+    @staticmethod
+    def _next_index(folder: Path, prefix: str, suffix: str) -> int:
+        idx = [int(p.name[len(prefix):-len(suffix)]) for p in folder.glob(f"{prefix}*{suffix}")]
+        return max(idx) + 1 if idx else 0
+
+    def __len__(self) -> int:
+        return len(self._keyframe_files())
+
+    @property
+    def scans(self) -> int:
+        return len(sorted(self.radar_dir.glob("scan_*.npy")))
+
+    def add_keyframe(self, image: np.ndarray, camera: Camera, stamp_ns: int) -> int:
+        """Write one posed image; returns its index."""
+        import cv2
+
+        img = np.asarray(image)
+        if img.dtype != np.uint8:
+            img = (np.clip(img, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+        if img.ndim == 3 and img.shape[2] == 1:
+            img = img[..., 0]
+        if img.shape[:2] != (camera.height, camera.width):
+            raise SpoolError(f"image {img.shape[:2]} does not match the camera {camera.height}x{camera.width}")
+        i = self._n_kf
+        ok, png = cv2.imencode(".png", img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+        if not ok:
+            raise SpoolError("could not encode a keyframe image")
+        meta = {"index": i, "stamp_ns": int(stamp_ns), "width": camera.width, "height": camera.height,
+                "K": np.asarray(camera.K).tolist(), "T_world_camera": np.asarray(camera.T_world_camera).tolist(),
+                "frame_id": self.frame_id}
+        try:
+            _atomic_write(self.kf_dir / f"kf_{i:06d}.png", png.tobytes())
+            _atomic_write(self.kf_dir / f"kf_{i:06d}.json", json.dumps(meta).encode())
+        except OSError as err:
+            raise SpoolError(f"cannot write keyframe {i} to {self.kf_dir}: {err}") from err
+        self._n_kf += 1
+        return i
+
+    def add_points(self, points_world: np.ndarray) -> int:
+        """Write one scan's radar points (world frame); returns its index."""
+        import io
+
+        pts = np.asarray(points_world, np.float32).reshape(-1, 3)
+        buf = io.BytesIO()
+        np.save(buf, pts)
+        i = self._n_scan
+        try:
+            _atomic_write(self.radar_dir / f"scan_{i:06d}.npy", buf.getvalue())
+        except OSError as err:
+            raise SpoolError(f"cannot write scan {i} to {self.radar_dir}: {err}") from err
+        self._n_scan += 1
+        return i
+
+    def _keyframe_files(self) -> list[Path]:
+        return sorted(p for p in self.kf_dir.glob("kf_*.json") if p.with_suffix(".png").exists())
+
+    def keyframe_meta(self) -> list[dict]:
+        return [json.loads(p.read_text()) for p in self._keyframe_files()]
+
+    def last_keyframe(self) -> tuple[int, np.ndarray] | None:
+        """(stamp_ns, T_world_camera) of the newest keyframe, to resume a selector."""
+        files = self._keyframe_files()
+        if not files:
+            return None
+        m = json.loads(files[-1].read_text())
+        return int(m["stamp_ns"]), np.asarray(m["T_world_camera"], np.float64)
+
+    def keyframes(self) -> list[Keyframe]:
+        import cv2
+
+        out = []
+        for p in self._keyframe_files():
+            m = json.loads(p.read_text())
+            img = cv2.imread(str(p.with_suffix(".png")), cv2.IMREAD_UNCHANGED)
+            if img is None:
+                raise SpoolError(f"cannot read {p.with_suffix('.png')}")
+            if img.ndim == 3:
+                img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+            cam = Camera.from_pose(np.asarray(m["K"]), np.asarray(m["T_world_camera"]), int(m["width"]),
+                                   int(m["height"]))
+            out.append(Keyframe(img, cam, int(m["stamp_ns"]), p.stem))
+        return out
+
+    def points(self, voxel_size_m: float = 0.3, max_voxels: int = 200_000) -> np.ndarray:
+        """The radar map: every spooled scan accumulated in a voxel map (as odom_node's map)."""
+        from super4dr_core.mapping.radar_map import VoxelMap
+
+        vmap = VoxelMap(voxel_size_m, max_voxels)
+        for p in sorted(self.radar_dir.glob("scan_*.npy")):
+            pts = np.load(p)
+            if len(pts):
+                vmap.add(pts.astype(np.float64), pts.mean(0).astype(np.float64))
+        return vmap.points()
+
+    def load(self, *, voxel_size_m: float = 0.3, max_keyframes: int = 0):
+        """The spool as a MappingInput (a reference map is read from reference_map.ply beside it, when there)."""
+        from super4dr_core.mapping.export import read_points_ply
+        from super4dr_core.mapping.inputs import MappingInput
+
+        kfs = self.keyframes()
+        if not kfs:
+            raise SpoolError(f"{self.path}: no keyframes")
+        if max_keyframes and len(kfs) > max_keyframes:
+            pick = np.linspace(0, len(kfs) - 1, max_keyframes).round().astype(int)
+            kfs = [kfs[i] for i in pick]
+        points = self.points(voxel_size_m)
+        if not len(points):
+            raise SpoolError(f"{self.path}: no radar points")
+        ref = self.path / "reference_map.ply"
+        reference = read_points_ply(ref) if ref.exists() else None
+        return MappingInput(points, kfs, reference, None, 0.3, str(self.path))

@@ -1,0 +1,90 @@
+"""Keyframe gathering and the spool (pure core): posing by interpolation, spacing, crash-safe resume."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from super4dr_core.mapping.gather import GatherConfig, KeyframeGatherer
+from super4dr_core.mapping.spool import KeyframeSelector, KeyframeSpool, SpoolError
+
+K = np.array([[80.0, 0, 40], [0, 80.0, 30], [0, 0, 1]])
+
+
+def _pose(x: float, yaw_deg: float = 0.0) -> np.ndarray:
+    c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
+    T = np.eye(4)
+    T[:3, :3] = [[c, -s, 0], [s, c, 0], [0, 0, 1]]
+    T[0, 3] = x
+    return T
+
+
+def _image(value: int) -> np.ndarray:
+    img = np.zeros((60, 80, 3), np.uint8)
+    img[..., 0] = value
+    img[10:20, 10:30, 1] = 200
+    return img
+
+
+def test_items_wait_for_odometry_and_are_posed_by_interpolation(tmp_path):
+    spool = KeyframeSpool(tmp_path / "spool")
+    T_base_radar = _pose(2.0)
+    g = KeyframeGatherer(spool, GatherConfig(min_distance_m=0.5), T_base_radar, np.eye(4))
+    g.add_scan(150, np.array([[5.0, 0.0, 0.0], [0.1, 0.0, 0.0]]))  # the second point is inside min_range
+    g.add_image(150, _image(10), K, 80, 60)
+    assert spool.scans == 0 and len(spool) == 0  # no odometry yet
+    g.add_pose(100, _pose(0.0))
+    assert spool.scans == 0  # the odometry has not reached the stamp
+    g.add_pose(200, _pose(1.0))
+    assert spool.scans == 1 and len(spool) == 1
+    pts = np.load(min((tmp_path / "spool" / "radar").glob("*.npy")))
+    np.testing.assert_allclose(pts, [[0.5 + 2.0 + 5.0, 0.0, 0.0]], atol=1e-6)  # halfway pose, extrinsic, point
+    kf = spool.keyframes()[0]
+    np.testing.assert_allclose(kf.camera.T_world_camera[:3, 3], [2.5, 0, 0], atol=1e-9)
+    assert kf.stamp_ns == 150 and kf.image.shape == (60, 80, 3)
+    np.testing.assert_allclose(kf.image[0, 0, 0], 10 / 255, atol=1e-6)
+
+
+def test_keyframe_spacing_gaps_and_resume(tmp_path):
+    cfg = GatherConfig(min_distance_m=1.0, min_angle_deg=10.0, max_interval_s=0.0, max_pose_gap_s=0.5)
+    spool = KeyframeSpool(tmp_path / "spool")
+    g = KeyframeGatherer(spool, cfg, np.eye(4), np.eye(4))
+    for i in range(11):  # 0.25 m per 0.1 s
+        g.add_pose(i * 100_000_000, _pose(0.25 * i))
+        g.add_image(i * 100_000_000, _image(i), K, 80, 60)
+    assert [round(float(m["T_world_camera"][0][3]), 2) for m in spool.keyframe_meta()] == [0.0, 1.0, 2.0]
+    g.add_pose(2_000_000_000, _pose(2.6, yaw_deg=15.0))  # a 1 s gap in the odometry
+    g.add_image(1_500_000_000, _image(99), K, 80, 60)
+    assert g.stats.dropped == 1 and len(spool) == 3
+
+    # a restarted node resumes: numbering continues, spacing counts from the last spooled keyframe
+    spool2 = KeyframeSpool(tmp_path / "spool")
+    g2 = KeyframeGatherer(spool2, cfg, np.eye(4), np.eye(4))
+    assert g2.stats.keyframes == 3
+    g2.add_pose(3_000_000_000, _pose(2.5))
+    g2.add_image(3_000_000_000, _image(1), K, 80, 60)  # 0.5 m from the last keyframe: not one
+    g2.add_pose(3_100_000_000, _pose(2.5, yaw_deg=12.0))
+    g2.add_image(3_100_000_000, _image(2), K, 80, 60)  # turned 12 deg: a keyframe
+    assert len(spool2) == 4 and spool2.keyframe_meta()[-1]["index"] == 3
+
+
+def test_spool_ignores_half_written_files_and_loads_a_mapping_input(tmp_path):
+    spool = KeyframeSpool(tmp_path / "s")
+    g = KeyframeGatherer(spool, GatherConfig(), np.eye(4), np.eye(4))
+    rng = np.random.default_rng(0)
+    g.add_pose(0, _pose(0.0))
+    g.add_scan(0, rng.uniform(2, 10, (200, 3)))
+    g.add_image(0, _image(5), K, 80, 60)
+    (tmp_path / "s" / "keyframes" / "kf_000001.png").write_bytes(b"\x89PNG partial")  # a crash mid-keyframe
+    (tmp_path / "s" / "radar" / ".scan_000001.npy.tmp").write_bytes(b"partial")
+    inp = KeyframeSpool(tmp_path / "s").load()
+    assert len(inp.keyframes) == 1 and len(inp.points) > 50 and inp.reference is None
+    with pytest.raises(SpoolError):
+        KeyframeSpool(tmp_path / "empty").load()
+
+
+def test_selector_first_image_always_counts():
+    sel = KeyframeSelector(min_distance_m=0.0, min_angle_deg=0.0, max_interval_s=1.0)
+    assert sel.accept(0, np.eye(4))
+    assert not sel.accept(500_000_000, _pose(5.0))
+    assert sel.accept(1_000_000_000, _pose(5.0))
