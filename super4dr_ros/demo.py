@@ -88,9 +88,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--bag", type=Path, default=None, help="recording to replay instead of the default")
     ap.add_argument("--rate", type=float, default=2.0, help="replay rate")
     ap.add_argument("--seconds", type=float, default=DEMO_SCENE["seconds"], help="length of the simulated drive")
-    ap.add_argument("--iterations", type=int, default=600, help="map optimization iterations")
+    ap.add_argument("--iterations", type=int, default=500, help="map optimization iterations")
     ap.add_argument("--max-keyframes", type=int, default=60, help="keyframes given to the optimization")
-    ap.add_argument("--max-gaussians", type=int, default=150_000)
+    ap.add_argument("--max-gaussians", type=int, default=120_000)
     ap.add_argument("--no-mapping", action="store_true", help="odometry only")
     args = ap.parse_args(argv)
 
@@ -185,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
     est = Trajectory(list(stamps), list(poses))
     metrics = evaluate_odometry(gt, est).as_dict()
     metrics.update({"recording": str(bag), "scans": n_scans, "odometry_received": len(odoms)})
-    report_maps, map_metrics, reference, job_dir, job_metrics = _maps(out, bag, dense, mapping)
+    report_maps, map_metrics, reference, job_dir, job_metrics = _maps(out, bag, dense, mapping, _T_odom_world(gt, est))
     if map_metrics:
         metrics["maps"] = map_metrics
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
@@ -204,9 +204,23 @@ def main(argv: list[str] | None = None) -> int:
     return 0 if ok else 1
 
 
-def _maps(out: Path, bag: Path, dense: np.ndarray | None, mapping: bool):
-    """The maps of the report and their metrics against the recording's reference (when it has one)."""
+def _T_odom_world(gt, est) -> np.ndarray:
+    """The world (the ground truth's frame) in the odometry frame, by the rigid alignment of the positions that
+    the ATE uses too: the maps are compared where the odometry put them, up to that one transform."""
+    from super4dr_core.eval.trajectory import associate
+    from super4dr_core.geometry import invert, weighted_kabsch
+
+    if len(est) < 3:
+        return np.eye(4)
+    g, e = associate(gt, est)
+    return invert(weighted_kabsch(e[:, :3, 3], g[:, :3, 3]))
+
+
+def _maps(out: Path, bag: Path, dense: np.ndarray | None, mapping: bool, T_odom_world: np.ndarray):
+    """The maps of the report and their metrics against the recording's reference (when it has one), in the
+    odometry frame (the reference moved there by the trajectory alignment)."""
     from super4dr_core.eval.maps import crop_to_views, evaluate_map
+    from super4dr_core.geometry import transform_points
     from super4dr_core.mapping.export import read_points_colors_ply, read_points_ply
     from super4dr_core.mapping.spool import KeyframeSpool
 
@@ -216,6 +230,8 @@ def _maps(out: Path, bag: Path, dense: np.ndarray | None, mapping: bool):
     maps["radar map (odom_node)"] = (raw, None)
     ref_path = bag / "reference_map.ply" if bag.is_dir() else None
     reference = read_points_ply(ref_path) if ref_path is not None and ref_path.exists() else None
+    if reference is not None:
+        reference = transform_points(T_odom_world, reference)
     jobs = sorted((out / "maps").glob("job_*")) if mapping else []
     job_dir = jobs[-1] if jobs else None
     job_metrics = None

@@ -86,10 +86,16 @@ def plot_maps(maps: dict[str, tuple[np.ndarray, np.ndarray | None]], reference: 
 
     from super4dr_core.mapping.render import Camera
 
-    T = np.eye(4) if trajectory is None else trajectory.poses[0].copy()
-    eye = T[:3, 3] - 12.0 * T[:3, 0] + np.array([0.0, 0.0, 8.0])
-    fwd = T[:3, 0] * 1.0 + np.array([0.0, 0.0, -0.45])
-    fwd /= np.linalg.norm(fwd)
+    # an orbit view of the first map's centre from behind the start, 30 deg above, the map's extent away
+    first = next(iter(maps.values()))[0]
+    lo, hi = np.percentile(first, [5, 95], axis=0) if len(first) else (np.zeros(3), np.ones(3))
+    centre = (lo + hi) / 2
+    start = trajectory.positions[0] if trajectory is not None and len(trajectory) else lo
+    back = np.r_[(centre - start)[:2], 0.0]
+    back = back / max(np.linalg.norm(back), 1e-9) if np.linalg.norm(back) > 1e-9 else np.array([1.0, 0, 0])
+    dist = 0.75 * float(np.linalg.norm(hi - lo))
+    eye = centre - back * dist * np.cos(np.radians(30)) + np.array([0, 0, dist * np.sin(np.radians(30))])
+    fwd = (centre - eye) / np.linalg.norm(centre - eye)
     right = np.cross(fwd, [0.0, 0.0, 1.0])
     right /= np.linalg.norm(right)
     down = np.cross(fwd, right)
@@ -100,10 +106,10 @@ def plot_maps(maps: dict[str, tuple[np.ndarray, np.ndarray | None]], reference: 
     cam = Camera.from_pose(np.array([[600.0, 0, W / 2], [0, 600.0, H / 2], [0, 0, 1]]), Tc, W, H)
     fig, axes = plt.subplots(1, n, figsize=(6.4 * n, 3.8), squeeze=False)
     for ax, (name, (pts, cols)) in zip(axes[0], maps.items(), strict=True):
-        uv, z, ok = cam.in_view(pts, far=120.0)
+        uv, z, ok = cam.in_view(pts, far=4.0 * dist)
         order = np.argsort(-z[ok])  # far first: near points drawn on top
         c = (cols[ok][order] if cols is not None else "tab:blue")
-        ax.scatter(uv[ok][order, 0], uv[ok][order, 1], s=np.clip(60.0 / z[ok][order], 0.2, 6), c=c)
+        ax.scatter(uv[ok][order, 0], uv[ok][order, 1], s=np.clip(0.3 * dist / z[ok][order], 0.1, 4), c=c)
         ax.set_xlim(0, W)
         ax.set_ylim(H, 0)
         ax.set_aspect("equal")

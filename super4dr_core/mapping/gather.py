@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from super4dr_core.errors import ConfigError
+from super4dr_core.geometry import interpolate_pose
 from super4dr_core.mapping.render import Camera
 from super4dr_core.mapping.spool import KeyframeSelector, KeyframeSpool
 
@@ -41,19 +42,6 @@ class GatherStats:
     scans: int = 0
     images_seen: int = 0
     dropped: int = 0
-
-
-def _interpolate(s0: int, T0: np.ndarray, s1: int, T1: np.ndarray, s: int) -> np.ndarray:
-    from scipy.spatial.transform import Rotation, Slerp
-
-    if s1 == s0:
-        return T1.copy()
-    a = (s - s0) / (s1 - s0)
-    R = Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([T0[:3, :3], T1[:3, :3]])))([a]).as_matrix()[0]
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = (1 - a) * T0[:3, 3] + a * T1[:3, 3]
-    return T
 
 
 class KeyframeGatherer:
@@ -107,7 +95,7 @@ class KeyframeGatherer:
         (s0, T0), (s1, T1) = self._poses[j - 1], self._poses[j]
         if (s1 - s0) * 1e-9 > self.config.max_pose_gap_s:
             return False
-        return _interpolate(s0, T0, s1, T1, stamp_ns)
+        return interpolate_pose(T0, T1, (stamp_ns - s0) / (s1 - s0)) if s1 > s0 else T1.copy()
 
     def _flush(self) -> None:
         horizon = int(self.config.buffer_s * 1e9)
