@@ -16,12 +16,10 @@ import math
 from pathlib import Path
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 from std_srvs.srv import Trigger
 
@@ -30,7 +28,6 @@ from msg_adapters import (
     compressed_to_numpy,
     image_to_rgb,
     odometry_to_pose,
-    pointcloud2_to_scan,
     stamp_to_ns,
     xyz_rgb_to_pointcloud2,
 )
@@ -39,6 +36,7 @@ from super4dr_core.mapping.gather import KeyframeGatherer
 from super4dr_core.mapping.job import MapJob
 from super4dr_core.mapping.spool import KeyframeSpool
 from super4dr_ros.config import MapNodeConfig
+from super4dr_ros.node_common import decode_scan, input_qos, spin_node
 from super4dr_ros.params import declare_config
 
 
@@ -56,10 +54,7 @@ class MapOptimizerNode(Node):
         self.job: MapJob | None = None
         self._published_job: str | None = None
         self._jobs_started = self._existing_jobs()
-        if c.input.qos == "reliable":
-            in_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-        else:
-            in_qos = qos_profile_sensor_data
+        in_qos = input_qos(c.input.qos)
         self.create_subscription(PointCloud2, "radar/points", self.on_cloud, in_qos)
         self.create_subscription(Odometry, "odom", self.on_odom, QoSProfile(depth=200))
         self.create_subscription(CameraInfo, "camera/camera_info", self.on_info, in_qos)
@@ -88,10 +83,8 @@ class MapOptimizerNode(Node):
         self._guard(self.gatherer.add_pose, stamp, T)
 
     def on_cloud(self, msg: PointCloud2) -> None:
-        try:
-            scan = pointcloud2_to_scan(msg, self.config.fields)
-        except Super4DRError as err:
-            self.get_logger().error(f"dropping a radar cloud: {err}")
+        scan = decode_scan(self, msg, self.config.fields)
+        if scan is None:
             return
         self._guard(self.gatherer.add_scan, scan.stamp_ns, scan.xyz)
 
@@ -179,7 +172,7 @@ class MapOptimizerNode(Node):
         msg.status = [status]
         self.status_pub.publish(msg)
 
-    def shutdown(self) -> None:
+    def on_shutdown(self) -> None:
         if self.job is not None and not self.job.finished:
             self.job.cancel()
             self.job.join(30.0)
@@ -192,21 +185,7 @@ def _fmt(v) -> str:
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = MapOptimizerNode()
-        rclpy.spin(node)
-    except Super4DRError as err:
-        rclpy.logging.get_logger("super4dr_map_optimizer").fatal(str(err))
-        raise SystemExit(2) from None
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.shutdown()
-            node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(MapOptimizerNode, "super4dr_map_optimizer", args)
 
 
 if __name__ == "__main__":

@@ -2,24 +2,22 @@
 
 from __future__ import annotations
 
-
 import numpy as np
-import rclpy
-from scipy.spatial.transform import Rotation
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry, Path
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Trigger
 
-from msg_adapters import build_odometry, pointcloud2_to_scan, xyz_to_pointcloud2
+from msg_adapters import build_odometry, xyz_to_pointcloud2
 from super4dr_core.errors import Super4DRError
 from super4dr_core.geometry import invert
 from super4dr_core.odometry.nn_grid import warm_up
 from super4dr_core.pipeline import OdometryPipeline
 from super4dr_ros.config import OdomNodeConfig
+from super4dr_ros.node_common import decode_scan, input_qos, spin_node
 from super4dr_ros.params import declare_config
 
 
@@ -43,10 +41,7 @@ class OdomNode(Node):
         self._path.header.frame_id = self.config.frames.odom
         frames = self.config.frames
 
-        if self.config.input.qos == "reliable":
-            in_qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-        else:
-            in_qos = qos_profile_sensor_data
+        in_qos = input_qos(self.config.input.qos)
         self.create_subscription(PointCloud2, "radar/points", self.on_cloud, in_qos)
         self.odom_pub = self.create_publisher(Odometry, "odom", 50)
         self.path_pub = self.create_publisher(Path, "path", 5)
@@ -71,10 +66,8 @@ class OdomNode(Node):
         )
 
     def on_cloud(self, msg: PointCloud2) -> None:
-        try:
-            scan = pointcloud2_to_scan(msg, self.config.fields)
-        except Super4DRError as err:
-            self.get_logger().error(f"dropping a radar cloud: {err}")
+        scan = decode_scan(self, msg, self.config.fields)
+        if scan is None:
             return
         if scan.rrv is None and not self._warned_xyz_only:
             self._warned_xyz_only = True
@@ -144,21 +137,7 @@ class OdomNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = OdomNode()
-        rclpy.spin(node)
-    except Super4DRError as err:
-        # configuration errors: one clear line, no traceback
-        rclpy.logging.get_logger("super4dr_odometry").fatal(str(err))
-        raise SystemExit(2) from None
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    spin_node(OdomNode, "super4dr_odometry", args)
 
 
 if __name__ == "__main__":

@@ -6,9 +6,10 @@ from __future__ import annotations
 import importlib
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from super4dr_core.errors import BagError
 from super4dr_core.io.bags import BagReader, ros1_to_ros2

@@ -30,6 +30,12 @@ def test_ament_index_knows_the_package():
     share = Path(r.stdout.split()[0])
     assert (share / "package.xml").exists() and (share / "config" / "odom_node.yaml").exists()
     assert (share / "launch" / "super4dr.launch.py").exists()
+    import ast  # launch_ros is not on PyPI: parse the launch file and check what it starts
+
+    launch = (share / "launch" / "super4dr.launch.py").read_text()
+    ast.parse(launch)
+    for needle in ('executable="odom_node"', 'executable="map_optimizer_node"', '"rviz", "super4dr.rviz"'):
+        assert needle in launch, needle
     assert (share / "config" / "fastdds_loopback.xml").exists()
 
 
