@@ -56,7 +56,7 @@ def replay(bag_path: str | Path, options: ReplayOptions, *, log: Callable[[str],
                     log(f"replay: skipping {topic}: message type {msgtype} is not installed ({err})")
             if not pubs:
                 raise BagError("replay: nothing to publish")
-            _wait_for_subscribers(pubs, options, log)
+            _wait_for_subscribers(node, pubs, options, log)
             while True:
                 published += _play_once(bag, pubs, options)
                 if not options.loop:
@@ -68,12 +68,17 @@ def replay(bag_path: str | Path, options: ReplayOptions, *, log: Callable[[str],
     return published
 
 
-def _wait_for_subscribers(pubs: dict[str, Any], options: ReplayOptions, log: Callable[[str], None]) -> None:
+def _wait_for_subscribers(node: Any, pubs: dict[str, Any], options: ReplayOptions,
+                          log: Callable[[str], None]) -> None:
+    """Until some topic has `min_subscribers` matched and every subscriber the graph knows of is matched (else the
+    first messages go to whoever matched first: two nodes on one topic, one of them would miss them)."""
     if options.min_subscribers <= 0:
         return
     deadline = time.monotonic() + options.wait_subscribers_s
     while time.monotonic() < deadline:
-        if any(p.get_subscription_count() >= options.min_subscribers for p in pubs.values()):
+        matched = {t: p.get_subscription_count() for t, p in pubs.items()}
+        if (any(m >= options.min_subscribers for m in matched.values())
+                and all(matched[t] >= node.count_subscribers(t) for t in pubs)):
             return
         time.sleep(0.02)
     log(f"replay: no subscriber after {options.wait_subscribers_s:.1f} s; publishing anyway")
