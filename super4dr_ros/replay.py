@@ -24,6 +24,7 @@ class ReplayOptions:
     loop: bool = False
     wait_subscribers_s: float = 10.0
     min_subscribers: int = 1
+    settle_s: float = 1.0  # after the first match, how long the matched subscribers must stay the same
 
 
 def _msg_class(msgtype: str) -> type:
@@ -70,16 +71,22 @@ def replay(bag_path: str | Path, options: ReplayOptions, *, log: Callable[[str],
 
 def _wait_for_subscribers(node: Any, pubs: dict[str, Any], options: ReplayOptions,
                           log: Callable[[str], None]) -> None:
-    """Until some topic has `min_subscribers` matched and every subscriber the graph knows of is matched (else the
-    first messages go to whoever matched first: two nodes on one topic, one of them would miss them)."""
+    """Until some topic has `min_subscribers` matched and, for `settle_s`, every subscriber the graph knows of has
+    been matched with no new one appearing (else, with two nodes on one topic, the later-discovered one would miss
+    the first messages: discovery of a fresh process takes a moment)."""
     if options.min_subscribers <= 0:
         return
     deadline = time.monotonic() + options.wait_subscribers_s
+    since, last = None, None
     while time.monotonic() < deadline:
         matched = {t: p.get_subscription_count() for t, p in pubs.items()}
-        if (any(m >= options.min_subscribers for m in matched.values())
-                and all(matched[t] >= node.count_subscribers(t) for t in pubs)):
-            return
+        ok = (any(m >= options.min_subscribers for m in matched.values())
+              and all(matched[t] >= node.count_subscribers(t) for t in pubs))
+        if ok and matched == last:
+            if time.monotonic() - since >= options.settle_s:
+                return
+        else:
+            since, last = (time.monotonic(), matched) if ok else (None, None)
         time.sleep(0.02)
     log(f"replay: no subscriber after {options.wait_subscribers_s:.1f} s; publishing anyway")
 
