@@ -13,7 +13,7 @@ from super4dr_core.pipeline import ExtrinsicsConfig, FramesConfig, PipelineConfi
 
 @dataclass
 class InputConfig:
-    # sensor_data: best effort, depth 5 (the usual for sensor drivers); reliable: reliable, keep all (lossless replay)
+    # sensor_data: best effort, depth 5 (the usual for sensor drivers); reliable: reliable, depth 100
     qos: Literal["sensor_data", "reliable"] = "sensor_data"
 
 

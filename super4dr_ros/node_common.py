@@ -13,10 +13,9 @@ from super4dr_core.errors import Super4DRError
 
 
 def input_qos(kind: str) -> QoSProfile:
-    """`sensor_data`: best effort, depth 5 (the sensor drivers' usual); `reliable`: reliable, keep all (lossless
-    bag replay: a busy node slows the replay down instead of losing the oldest queued messages)."""
+    """`sensor_data`: best effort, depth 5 (the sensor drivers' usual); `reliable`: reliable, depth 100 (replay)."""
     if kind == "reliable":
-        return QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_ALL)
+        return QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
     return qos_profile_sensor_data
 
 

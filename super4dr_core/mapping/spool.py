@@ -7,8 +7,9 @@ Layout of a spool folder::
     keyframes/kf_000000.json        stamp_ns, K, width, height, T_world_camera (written last: its presence commits)
     radar/scan_000000.npy           (N, 3) float32 radar points of one scan in the world frame
 
-Every file is written under a temporary name and renamed into place, so a reader (or a restarted node) never sees
-half a keyframe. `KeyframeSelector` decides which images become keyframes (distance, angle or time since the last).
+Every file is written under a temporary name and renamed into place, so a reader (or a node restarted after a
+crash) never sees half a keyframe. Files are not fsynced (one per scan would throttle a fast replay): a power cut
+may lose the last seconds. `KeyframeSelector` decides which images become keyframes (distance, angle or time since the last).
 """
 
 from __future__ import annotations
@@ -68,9 +69,7 @@ def _atomic_write(path: Path, data: bytes) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     with open(tmp, "wb") as f:
         f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    os.replace(tmp, path)  # atomic: a killed process leaves the old state or the new file, never half of it
 
 
 class KeyframeSpool:
