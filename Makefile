@@ -34,7 +34,7 @@ bench: setup
 	$(ROSENV) && $(PY) bench/bench_odometry.py --data $(DATA) && $(PY) bench/bench_node_latency.py && $(PY) bench/bench_simulate.py \
 		&& $(PY) bench/bench_mapping.py --speed --quality
 
-bench-ablation: setup  # the loss ablation (trains 7 networks: about 50 min)
+bench-ablation: setup  # the loss ablation (trains 7 networks, 2 epochs each: about 65 min)
 	$(ROSENV) && $(PY) bench/bench_loss_ablation.py --data $(DATA)
 
 bench-mapping-convergence: setup  # a 50-view, 50k-gaussian run and a 4x longer one (about 45 min)

@@ -11,7 +11,7 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(include=["super4dr_ros*", "super4dr_core*", "msg_adapters*"]),
-    package_data={"super4dr_ros": ["resources/*"]},
+    package_data={"super4dr_ros": ["resources/*"], "super4dr_core.odometry": ["models/*.pt", "models/*.yaml", "models/*.md"]},
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),

@@ -1,10 +1,11 @@
 """Benchmark: the paper's loss ablation ("The effects of different self-supervised loss terms") on a
 leave-one-out split of the VoD bags: train one network per set of terms on all bags but the held-out one, with the
 same seed, schedule and epochs, then t_rel / r_rel of the network alone and refined by the registration on the
-held-out bag. Slow: about (variants x epochs x 80 s) on two cores.
+held-out bag, and the untrained network (its soft-ICP start) for reference. Slow: about (variants x epochs x
+4.5 min) on two cores.
 
     python bench/bench_loss_ablation.py [--data ../shared/data/vod_radar_xyz] [--holdout vod_delft_23]
-                                        [--epochs 5] [--out out/bench/loss_ablation.json]
+                                        [--epochs 2] [--out out/bench/loss_ablation.json]
 """
 
 from __future__ import annotations
@@ -20,7 +21,13 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from super4dr_core.config import from_dict, load_yaml, to_dict  # noqa: E402
-from super4dr_core.odometry.train import TrainConfig, load_sequence, train  # noqa: E402
+from super4dr_core.odometry.train import (  # noqa: E402
+    TrainConfig,
+    load_sequence,
+    needs_teacher_poses,
+    save_untrained,
+    train,
+)
 
 CONFIG = Path(__file__).resolve().parents[1] / "super4dr_core" / "odometry" / "models" / "train_vod_xyz.yaml"
 TERMS = ("cd", "co", "tg", "ga", "fc", "cm")
@@ -57,7 +64,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, default=Path("../shared/data/vod_radar_xyz"))
     ap.add_argument("--holdout", default="vod_delft_23")
-    ap.add_argument("--epochs", type=int, default=5)
+    ap.add_argument("--epochs", type=int, default=2)
     ap.add_argument("--out", type=Path, default=Path("out/bench/loss_ablation.json"))
     args = ap.parse_args()
     bags = sorted(p.parent for p in args.data.glob("*/metadata.yaml"))
@@ -69,13 +76,16 @@ def main() -> int:
     base["epochs"] = args.epochs
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
+        untrained = Path(tmp) / "untrained.pt"
+        save_untrained(from_dict(TrainConfig, base), untrained)
+        rows.append({"variant": "untrained (soft ICP)", **evaluate(untrained, held[0])})
         for name, terms in VARIANTS.items():
             data = json.loads(json.dumps(base))
             for term in TERMS:
                 data["losses"][term] = term in terms
             data["losses"]["clusters"] = "no_clusters" not in terms
             cfg = from_dict(TrainConfig, data)
-            seqs = [load_sequence(b, cfg.network, gt_topic=None, teacher=cfg.losses.teacher == "odometry")
+            seqs = [load_sequence(b, cfg.network, gt_topic=None, teacher=needs_teacher_poses(cfg))
                     for b in bags if b.name != args.holdout]
             ckpt = Path(tmp) / "ckpt.pt"
             ckpt.unlink(missing_ok=True)

@@ -115,13 +115,13 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 def _cmd_train(args: argparse.Namespace) -> int:
     import logging
 
-    from super4dr_core.odometry.train import TrainConfig, load_sequence, train
+    from super4dr_core.odometry.train import TrainConfig, load_sequence, needs_teacher_poses, train
 
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     config = _config_with(TrainConfig, args.config, {
         "epochs": args.epochs, "batch_size": args.batch_size, "seed": args.seed, "threads": args.threads,
         "network.n_points": args.points, "network.use_features": True if args.features else None})
-    teacher = config.losses.teacher == "odometry"
+    teacher = needs_teacher_poses(config)
     train_seqs = [load_sequence(b, config.network, topic=args.topic, gt_topic=None, teacher=teacher)
                   for b in args.bag]
     val_seqs = [load_sequence(b, config.network, topic=args.topic, gt_topic=args.gt_topic) for b in args.val_bag]

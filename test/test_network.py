@@ -55,12 +55,84 @@ def test_forward_shapes_and_rotation(variant):
     eye = torch.eye(3).expand(2, 3, 3)
     assert torch.allclose(out.R @ out.R.transpose(1, 2), eye, atol=1e-5)
     assert torch.allclose(out.confidence.sum(1), torch.ones(2), atol=1e-5)
-    assert torch.allclose(out.R, eye, atol=0.05)  # starts near the identity
-    # samples of a batch are independent; the GRU state changes the output
+    assert torch.allclose(out.R, eye, atol=0.05)  # a small step
+    # samples of a batch are independent
     single = net(tuple(x[:1] for x in src), tuple(x[:1] for x in tgt))
     assert torch.allclose(single.t, out.t[:1], atol=1e-5)
+    # the learned terms start at zero (a soft trimmed ICP); once they are not, the GRU state changes the output
+    with torch.no_grad():
+        torch.nn.init.normal_(net.confidence[-1].weight, std=0.5)
+    out = net(src, tgt)
     again = net(src, tgt, out.hidden)
     assert not torch.allclose(again.t, out.t)
+    # the source encoding serves as the next step's target encoding
+    reused = net(src, tgt, None, None, net.encode(tgt[0] - tgt[0].mean(1, keepdim=True), tgt[1], tgt[2])[:2])
+    assert torch.allclose(reused.t, out.t, atol=1e-5) and torch.allclose(reused.R, out.R, atol=1e-5)
+
+
+def _moved_scan(cfg, yaw_deg, shift, seed=0):
+    """A simulated scan and the same points seen from a frame moved by (yaw, shift): (source, target, T)."""
+    from super4dr_core.geometry import make_pose
+    from super4dr_core.odometry.network import PreparedScan
+
+    scans, _ = simple_world.scans(1, seed=seed)
+    p = prepare_scan(scans[0].xyz, None, None, cfg, np.random.default_rng(seed))
+    a = np.radians(yaw_deg)
+    T = make_pose(np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]]), shift)
+    src = PreparedScan(((p.xyz - T[:3, 3]) @ T[:3, :3]).astype(np.float32), p.features, p.labels)  # T^-1 x
+    return batch_scans([src]), batch_scans([p]), T
+
+
+def test_untrained_network_registers_a_moved_scan():
+    """The correspondence steps start as a soft trimmed ICP: before any training, the step of a scan moved by
+    1.5 deg and 0.4 m is recovered to a few cm; started from the exact motion (the prior), it stays there."""
+    torch.manual_seed(0)
+    cfg = NetworkConfig()
+    net = RadarOdometryNet(cfg)
+    src, tgt, T = _moved_scan(cfg, 1.5, [0.4, -0.1, 0.0])
+    with torch.no_grad():
+        out = net(src, tgt)
+        err_t = float(np.linalg.norm(out.t[0].numpy() - T[:3, 3]))
+        assert err_t < 0.05, err_t
+        yaw = float(np.degrees(np.arctan2(float(out.R[0, 1, 0]), float(out.R[0, 0, 0]))))
+        assert abs(yaw - 1.5) < 0.2, yaw
+        assert abs(float(out.t[0, 2])) < 1e-6 and torch.allclose(out.R[0, 2], torch.tensor([0.0, 0.0, 1.0]))
+        prior = (torch.as_tensor(T[None, :3, :3], dtype=torch.float32),
+                 torch.as_tensor(T[None, :3, 3], dtype=torch.float32))
+        exact = net(src, tgt, None, prior)
+        assert float(np.linalg.norm(exact.t[0].numpy() - T[:3, 3])) < 0.01
+
+
+def test_planar_kabsch_and_its_gradient():
+    from super4dr_core.odometry.network import planar_kabsch
+
+    torch.manual_seed(0)
+    a = torch.randn(2, 40, 3, dtype=torch.float64) * 5
+    yaw = 0.3
+    R = torch.tensor([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]],
+                     dtype=torch.float64)
+    b = a @ R.T + torch.tensor([1.0, 2.0, 0.5], dtype=torch.float64)
+    w = torch.rand(2, 40, dtype=torch.float64) + 0.1
+    Rp, tp = planar_kabsch(a, b, w)
+    assert torch.allclose(Rp, R.expand(2, 3, 3), atol=1e-9)
+    assert torch.allclose(tp, torch.tensor([1.0, 2.0, 0.0], dtype=torch.float64).expand(2, 3), atol=1e-9)
+    b_noisy = (b + 0.05 * torch.randn_like(b)).requires_grad_()
+    w = w.requires_grad_()
+    assert torch.autograd.gradcheck(lambda x, v: planar_kabsch(a, x, v), (b_noisy, w))
+
+
+def test_knn_and_fps_kernels_match_their_references():
+    from super4dr_core.odometry.network import farthest_point_sampling, knn
+
+    rng = np.random.default_rng(0)
+    q = torch.as_tensor(rng.normal(0, 10, (2, 100, 3)), dtype=torch.float32)
+    r = torch.as_tensor(rng.normal(0, 10, (2, 80, 3)), dtype=torch.float32)
+    ref = torch.cdist(q, r).topk(8, dim=-1, largest=False).indices
+    assert torch.equal(knn(q, r, 8), ref)
+    x = rng.normal(0, 10, (300, 3))
+    fast = farthest_point_sampling(x, 64, np.random.default_rng(1))
+    slow = farthest_point_sampling(x, 64, np.random.default_rng(1), backend="python")
+    assert np.array_equal(fast, slow) and len(set(fast.tolist())) == 64
 
 
 def test_importing_the_core_does_not_import_torch():
@@ -107,7 +179,7 @@ def test_learned_estimator_in_radar_odometry(tiny_checkpoint):
         assert np.isfinite(np.asarray(poses)).all()
         assert statuses == ({"registered"} if refine else {"learned"})
     odo.reset()
-    assert odo.learned._prev is None and odo.learned._hidden is None
+    assert not odo.learned._history and odo.learned._hidden is None
     with pytest.raises(Exception, match="model.path"):
         from_dict(OdometryConfig, {"estimator": "learned"})
 
@@ -148,3 +220,70 @@ def test_odometry_teacher_poses_follow_the_augmentation(tmp_path):
     simple_world.record(tmp_path / "rec", 20, seed=1, movers=0)
     seq = load_sequence(tmp_path / "rec", from_dict(NetworkConfig, TINY), teacher=True)
     assert np.allclose(seq.scans[0].teacher_pose, np.eye(4)) and seq.scans[-1].teacher_pose[0, 3] > 5.0
+
+
+def test_build_target_poses_the_last_scans_into_the_previous_frame():
+    from super4dr_core.geometry import invert, make_pose
+    from super4dr_core.odometry.network import PreparedScan, build_target
+
+    rng = np.random.default_rng(0)
+    world = rng.normal(0, 10, (60, 3))
+    poses = [make_pose(None, [0.0, 0.0, 0.0]), make_pose(None, [1.0, 0.5, 0.0]), make_pose(None, [2.0, 1.0, 0.0])]
+    scans = []
+    for i, P in enumerate(poses):  # the same static points seen from each pose, two clusters per scan
+        local = (world - P[:3, 3]) @ P[:3, :3]
+        scans.append(PreparedScan(local.astype(np.float32), np.zeros((60, 0), np.float32),
+                                  (np.arange(60) >= 30).astype(np.int64), i))
+    cfg = NetworkConfig(target_points=90)
+    target, idx = build_target(scans, poses, cfg, rng)
+    assert target.xyz.shape == (90, 3) and target.stamp_ns == 2 and idx.shape == (90,) and idx.max() < 180
+    in_last = (world - poses[-1][:3, 3]) @ poses[-1][:3, :3]
+    d = np.linalg.norm(target.xyz[:, None] - in_last[None], axis=-1).min(1)
+    assert d.max() < 1e-4  # every sampled point is a point of the scene in the last scan's frame
+    assert target.labels.max() + 1 == len(np.unique(target.labels)) and len(np.unique(target.labels)) > 2
+    assert build_target(scans[-1:], poses[-1:], cfg, rng)[0] is scans[-1]  # scan-to-scan: the scan itself
+    assert np.allclose(invert(poses[0]) @ poses[0], np.eye(4))
+
+
+def test_training_and_inference_with_a_submap_target(tmp_path):
+    """target_scans > 1: training windows carry the history, targets are posed by the geometric odometry (no
+    labels); without those poses training refuses; the learned estimator builds its targets from its own steps."""
+    from super4dr_core.errors import ConfigError
+
+    simple_world.record(tmp_path / "rec", 30, seed=2, movers=0)
+    cfg = from_dict(TrainConfig, {"epochs": 1, "batch_size": 4, "segment_length": 4,
+                                  "network": {**TINY, "target_scans": 3, "target_points": 96},
+                                  "losses": {"teacher": "odometry"}})
+    with pytest.raises(ConfigError, match="teacher"):
+        train([load_sequence(tmp_path / "rec", cfg.network, gt_topic=None)], cfg, tmp_path / "x.pt")
+    seq = load_sequence(tmp_path / "rec", cfg.network, gt_topic=None, teacher=True)
+    history = train([seq], cfg, tmp_path / "ckpt.pt", val_seqs=[load_sequence(tmp_path / "rec", cfg.network)])
+    assert np.isfinite(history[0]["loss"]) and history[0]["val_t_rel"] < 0.2
+    scans, _ = simple_world.scans(20, seed=2)
+    odo = RadarOdometry(from_dict(OdometryConfig, {"model": {"path": str(tmp_path / "ckpt.pt"), "refine": False}}))
+    poses = [odo.register_scan(s) for s in scans]
+    assert len(odo.learned._history) == 3 and np.isfinite(np.asarray(poses)).all()
+
+
+def test_shipped_checkpoint_tracks_a_real_vod_sequence(vod_bag):
+    """The shipped checkpoint (trained self-supervised on the five shared VoD bags) loads weights_only with the
+    network of its training config, and the network alone tracks a real VoD sequence with the accuracy of the
+    model card (delft_23: t_rel 0.027 m/m, r_rel 0.037 deg/m; KISS-ICP there: 0.028 / 0.040)."""
+    from pathlib import Path
+
+    import super4dr_core.odometry as odometry_pkg
+    from super4dr_core.config import load_yaml, to_dict
+    from super4dr_core.eval.trajectory import evaluate_odometry
+    from super4dr_core.io.bags import BagReader
+    from super4dr_core.types import Trajectory
+
+    models = Path(odometry_pkg.__file__).parent / "models"
+    ckpt = torch.load(models / "vod_xyz.pt", weights_only=True)
+    assert ckpt["network"] == to_dict(load_yaml(TrainConfig, models / "train_vod_xyz.yaml").network)
+    with BagReader(vod_bag) as bag:
+        scans = list(bag.radar_scans("/radar/points"))
+        gt = Trajectory(*bag.odometry("/ground_truth/odom"))
+    odo = RadarOdometry(from_dict(OdometryConfig, {"model": {"path": str(models / "vod_xyz.pt"), "refine": False}}))
+    poses = [odo.register_scan(s) for s in scans]
+    m = evaluate_odometry(gt, Trajectory([s.stamp_ns for s in scans], np.asarray(poses)))
+    assert m.t_rel < 0.04 and m.r_rel < 0.06, (m.t_rel, m.r_rel)

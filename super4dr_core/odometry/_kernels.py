@@ -161,3 +161,63 @@ def icp(source, sorted_pts, start, origin, cell, dims, T_init, threshold, max_it
         if np.sqrt(t[0] ** 2 + t[1] ** 2 + t[2] ** 2) + angle * threshold < convergence:
             break
     return T, count, it, rmse, True
+
+
+@njit(cache=True)
+def farthest_points(points, n, first):
+    """n indices by farthest point sampling of (M, 3) points (M >= n) from index `first`; the reference is
+    network.farthest_point_sampling's numpy loop."""
+    m = points.shape[0]
+    chosen = np.empty(n, np.int64)
+    d = np.empty(m)
+    chosen[0] = first
+    for i in range(m):
+        d[i] = ((points[i, 0] - points[first, 0]) ** 2 + (points[i, 1] - points[first, 1]) ** 2
+                + (points[i, 2] - points[first, 2]) ** 2)
+    for k in range(1, n):
+        best = 0
+        for i in range(1, m):
+            if d[i] > d[best]:
+                best = i
+        chosen[k] = best
+        for i in range(m):
+            v = ((points[i, 0] - points[best, 0]) ** 2 + (points[i, 1] - points[best, 1]) ** 2
+                 + (points[i, 2] - points[best, 2]) ** 2)
+            d[i] = min(d[i], v)
+    return chosen
+
+
+@njit(cache=True, nogil=True)
+def knn_brute(query, ref, k):
+    """(B, Nq, k) indices of the k nearest `ref` points of each `query` point, nearest first (batched brute
+    force with an insertion-sorted list; the reference is torch.cdist + topk in network.knn)."""
+    B, nq = query.shape[0], query.shape[1]
+    nr = ref.shape[1]
+    out = np.empty((B, nq, k), np.int64)
+    best_d = np.empty(k)
+    best_i = np.empty(k, np.int64)
+    for b in range(B):
+        r = ref[b]
+        for i in range(nq):
+            qx, qy, qz = query[b, i, 0], query[b, i, 1], query[b, i, 2]
+            filled = 0
+            worst = np.inf
+            for j in range(nr):
+                dx, dy, dz = qx - r[j, 0], qy - r[j, 1], qz - r[j, 2]
+                d = dx * dx + dy * dy + dz * dz
+                if d >= worst:
+                    continue
+                pos = filled if filled < k else k - 1
+                while pos > 0 and best_d[pos - 1] > d:
+                    best_d[pos] = best_d[pos - 1]
+                    best_i[pos] = best_i[pos - 1]
+                    pos -= 1
+                best_d[pos] = d
+                best_i[pos] = j
+                if filled < k:
+                    filled += 1
+                if filled == k:
+                    worst = best_d[k - 1]
+            for p in range(k):
+                out[b, i, p] = best_i[p]
+    return out

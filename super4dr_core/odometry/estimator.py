@@ -171,8 +171,8 @@ class RadarOdometry:
             reference = ego.velocity_mps if ego.valid else self._doppler[1] if rejected else None
             if reference is not None:
                 xyz = xyz[~dynamic_mask(xyz, rrv, reference, cfg.doppler.dynamic_threshold_mps)]
-        if self.learned is not None:  # the network's step replaces the constant-velocity guess
-            delta_pred = self.learned.step(scan)  # identity for the first scan
+        if self.learned is not None:  # the network's step from the constant-velocity guess replaces it
+            delta_pred = self.learned.step(scan, delta_pred if self.poses else None)  # identity for the first
         if ego is not None and ego.valid and dt > 0:
             delta_pred[:3, 3] = ego.velocity_mps * dt
         T_pred = self.last_pose @ delta_pred

@@ -146,17 +146,18 @@ def teacher_pose(R: torch.Tensor, t: torch.Tensor, src: torch.Tensor, tgt: torch
 
 def teacher_guidance_loss(R: torch.Tensor, t: torch.Tensor, src: torch.Tensor, tgt: torch.Tensor, *,
                           sigma: float = 0.5, iterations: int = 1,
-                          teacher: tuple[torch.Tensor, torch.Tensor] | None = None
+                          teacher: tuple[torch.Tensor, torch.Tensor] | None = None, rotation_weight: float = 1.0
                           ) -> tuple[torch.Tensor, torch.Tensor]:
     """L_tg (Eq. 12-15): L1 to the teacher pose where the teacher aligns the GMMs better (mask M); returns
     (loss, M (B,)) so that L_ga can take over where M = 0. The teacher is the distance-weighted Kabsch refinement
-    of the prediction (the paper), or a given pose (`teacher`, e.g. from the geometric odometry of the sequence)."""
+    of the prediction (the paper), or a given pose (`teacher`, e.g. from the geometric odometry of the sequence).
+    `rotation_weight` scales the rotation's L1 (1: Eq. 15; a lever arm in metres puts both in metres at range)."""
     R_tg, t_tg = teacher if teacher is not None else teacher_pose(R, t, src, tgt, iterations)
     with torch.no_grad():
         g_pred = cauchy_schwarz_divergence(transform(R, t, src), tgt, sigma)
         g_tg = cauchy_schwarz_divergence(transform(R_tg, t_tg, src), tgt, sigma)
         M = (g_pred > g_tg).to(R.dtype)
-    l1 = (R - R_tg).abs().sum(dim=(-1, -2)) + (t - t_tg).abs().sum(-1)
+    l1 = rotation_weight * (R - R_tg).abs().sum(dim=(-1, -2)) + (t - t_tg).abs().sum(-1)
     return (M * l1).mean(), M
 
 
@@ -216,6 +217,7 @@ class LossConfig:
     # "odometry": the step of the geometric scan-to-map odometry over the training sequence (a stronger
     # geometric teacher; still no labels), where the sequences provide it
     teacher: str = "kabsch"
+    tg_rotation_weight: float = 1.0  # x the rotation's L1 in L_tg (1: the paper's Eq. 15)
     cm_weight: float = 1.0
     cm_decay: float = 0.9  # per epoch
     eps_rot: float = 0.01
@@ -246,7 +248,8 @@ class SelfSupervisedObjective:
         if c.tg:
             terms["tg"], M = teacher_guidance_loss(R, t, src, tgt, sigma=c.sigma_gmm,
                                                    iterations=c.teacher_iterations,
-                                                   teacher=teacher if c.teacher == "odometry" else None)
+                                                   teacher=teacher if c.teacher == "odometry" else None,
+                                                   rotation_weight=c.tg_rotation_weight)
         if c.ga:
             g = cauchy_schwarz_divergence(moved, tgt, c.sigma_gmm)
             terms["ga"] = ((1.0 - M) * g).mean() if c.tg else g.mean()

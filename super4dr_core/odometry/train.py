@@ -19,9 +19,18 @@ import torch
 
 from super4dr_core.errors import ConfigError
 from super4dr_core.odometry.losses import LossConfig, SelfSupervisedObjective
-from super4dr_core.odometry.network import NetworkConfig, PreparedScan, RadarOdometryNet, batch_scans, prepare_scan
+from super4dr_core.odometry.network import (
+    NetworkConfig,
+    PreparedScan,
+    RadarOdometryNet,
+    batch_scans,
+    build_target,
+    gather_encodings,
+    prepare_scan,
+)
 
-__all__ = ["CHECKPOINT_VERSION", "Sequence", "TrainConfig", "load_checkpoint", "load_sequence", "train"]
+__all__ = ["CHECKPOINT_VERSION", "Sequence", "TrainConfig", "load_checkpoint", "load_sequence", "needs_teacher_poses",
+           "save_untrained", "train"]
 
 log = logging.getLogger(__name__)
 CHECKPOINT_VERSION = 1
@@ -77,6 +86,12 @@ def load_sequence(bag: str | Path, config: NetworkConfig, *, topic: str = "/rada
     return Sequence(Path(bag).name, scans, gt)
 
 
+def needs_teacher_poses(config: TrainConfig) -> bool:
+    """Whether training needs the geometric odometry's poses of every scan (`load_sequence(teacher=True)`): for
+    the L_tg teacher and for posing submap targets (no labels either way)."""
+    return config.losses.teacher == "odometry" or config.network.target_scans > 1
+
+
 def _segments(seqs: list[Sequence], length: int, stride: int) -> list[tuple[int, int]]:
     return [(i, s) for i, seq in enumerate(seqs) for s in range(0, len(seq.scans) - length + 1, stride)]
 
@@ -101,19 +116,37 @@ def _teacher_steps(prev: list[PreparedScan], cur: list[PreparedScan]) -> tuple[t
             torch.as_tensor(steps[:, :3, 3], dtype=torch.float32))
 
 
+def _window(config: TrainConfig) -> int:
+    """Scans per training window: the segment plus the history the first step's target needs."""
+    return config.segment_length + config.network.target_scans - 1
+
+
 def run_segment_batch(net: RadarOdometryNet, objective: SelfSupervisedObjective, batch: list[list[PreparedScan]],
-                      epoch: int) -> tuple[torch.Tensor, dict[str, float]]:
-    """Loss of a batch of segments (each a list of scans in time order), GRU carried along each segment."""
-    L = len(batch[0])
-    frames = [batch_scans([seg[k] for seg in batch]) for k in range(L)]
+                      epoch: int, rng: np.random.Generator | None = None) -> tuple[torch.Tensor, dict[str, float]]:
+    """Loss of a batch of windows (each a list of scans in time order), GRU carried along each window. With
+    M = target_scans, step k (k >= M) registers scan k to the target of scans k-M..k-1, posed by their teacher
+    poses (the geometric odometry: no labels)."""
+    M = net.config.target_scans
+    W = len(batch[0])
+    rng = rng if rng is not None else np.random.default_rng(0)
+    frames = [batch_scans([seg[k] for seg in batch]) for k in range(W)]
+    encodings = [net.encode(*frame) for frame in frames]  # each scan once, as source and in targets
     hidden = None
+    prior = None  # the first step starts from no motion, the others from the last prediction (constant velocity)
     total = torch.zeros(())
     sums: dict[str, float] = {}
     Rs, ts = [], []
-    for k in range(1, L):
-        src, tgt = frames[k], frames[k - 1]
-        out = net(src, tgt, hidden)
+    L = W - M + 1
+    for k in range(M, W):
+        src = frames[k]
+        targets = [build_target(seg[k - M:k], [f.teacher_pose for f in seg[k - M:k]], net.config, rng)
+                   for seg in batch]
+        tgt = batch_scans([t for t, _ in targets])
+        idx = torch.as_tensor(np.stack([i for _, i in targets]))
+        out = net(src, tgt, hidden, prior, gather_encodings([e[:2] for e in encodings[k - M:k]], idx),
+                  encodings[k])
         hidden = out.hidden
+        prior = (out.R.detach(), out.t.detach())
         teacher = _teacher_steps([seg[k - 1] for seg in batch], [seg[k] for seg in batch])
         loss, terms = objective.pair(out.R, out.t, src[0], tgt[0], out.features_source, out.features_target,
                                      src[2], tgt[2], teacher)
@@ -129,13 +162,20 @@ def run_segment_batch(net: RadarOdometryNet, objective: SelfSupervisedObjective,
 
 @torch.no_grad()
 def infer_sequence(net: RadarOdometryNet, scans: list[PreparedScan]) -> np.ndarray:
-    """Poses (K, 4, 4) of a whole sequence, first = identity, GRU state carried."""
+    """Poses (K, 4, 4) of a whole sequence, first = identity, GRU state carried, each step from the last one
+    (constant velocity), the target from the last target_scans scans posed by the network's own steps."""
     net.eval()
+    M = net.config.target_scans
+    rng = np.random.default_rng(0)
     poses = [np.eye(4)]
-    hidden = None
+    encodings = [net.encode(*batch_scans([s]))[:2] for s in scans]
+    hidden = prior = None
     for k in range(1, len(scans)):
-        out = net(batch_scans([scans[k]]), batch_scans([scans[k - 1]]), hidden)
-        hidden = out.hidden
+        lo = max(0, k - M)
+        target, idx = build_target(scans[lo:k], poses[lo:k], net.config, rng)
+        out = net(batch_scans([scans[k]]), batch_scans([target]), hidden, prior,
+                  gather_encodings(encodings[lo:k], torch.from_numpy(idx)[None]))
+        hidden, prior = out.hidden, (out.R, out.t)
         step = np.eye(4)
         step[:3, :3] = out.R[0].double().numpy()
         step[:3, 3] = out.t[0].double().numpy()
@@ -192,6 +232,17 @@ def load_checkpoint(path: str | Path) -> tuple[RadarOdometryNet, dict]:
     return net, ckpt
 
 
+def save_untrained(config: TrainConfig, out: str | Path) -> None:
+    """Write the network as initialised (seeded; its learned terms at zero: a soft trimmed ICP) as a checkpoint,
+    the reference of what training adds."""
+    torch.manual_seed(config.seed)
+    net = RadarOdometryNet(config.network)
+    optimizer = torch.optim.Adam(net.parameters(), lr=config.lr)
+    scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=config.lr_decay)
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    torch.save(_checkpoint(net, optimizer, scheduler, config, -1, []), out)
+
+
 def train(train_seqs: list[Sequence], config: TrainConfig, out: str | Path, *, val_seqs: list[Sequence] = (),
           resume: bool = False, progress: bool = False) -> list[dict]:
     """Train and write the checkpoint to `out` after every epoch; returns the per-epoch history."""
@@ -217,9 +268,13 @@ def train(train_seqs: list[Sequence], config: TrainConfig, out: str | Path, *, v
         history, start = list(ckpt["history"]), int(ckpt["epoch"]) + 1
         rng = np.random.default_rng([config.seed, start])
         log.info("resuming %s at epoch %d", out, start)
-    segments = _segments(train_seqs, config.segment_length, config.segment_stride)
+    window = _window(config)
+    segments = _segments(train_seqs, window, config.segment_stride)
     if not segments:
-        raise ConfigError(f"no training segments of {config.segment_length} scans in the given sequences")
+        raise ConfigError(f"no training windows of {window} scans in the given sequences")
+    if config.network.target_scans > 1 and any(s.teacher_pose is None for q in train_seqs for s in q.scans):
+        raise ConfigError("network.target_scans > 1 poses its targets by the geometric odometry: load the "
+                          "training sequences with teacher=True")
     out.parent.mkdir(parents=True, exist_ok=True)
     for epoch in range(start, config.epochs):
         net.train()
@@ -233,8 +288,8 @@ def train(train_seqs: list[Sequence], config: TrainConfig, out: str | Path, *, v
             batch = []
             for j in order[b0:b0 + config.batch_size]:
                 seq_i, s = segments[j]
-                batch.append(_augment(train_seqs[seq_i].scans[s:s + config.segment_length], rng, config))
-            loss, terms = run_segment_batch(net, objective, batch, epoch)
+                batch.append(_augment(train_seqs[seq_i].scans[s:s + window], rng, config))
+            loss, terms = run_segment_batch(net, objective, batch, epoch, rng)
             optimizer.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), 10.0)
