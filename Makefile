@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 # Every ROS process started from here runs with loopback-only discovery (config/ros_env.sh).
 ROSENV := source config/ros_env.sh && export AMENT_PREFIX_PATH="$(CURDIR)/$(VENV)$${AMENT_PREFIX_PATH:+:$$AMENT_PREFIX_PATH}" && export PATH="$(CURDIR)/$(VENV)/bin:$$PATH"
-PROJECT_SOURCES := $(shell find super4dr_core super4dr_ros msg_adapters -name '*.py' -o -name '*.xml' -o -name '*.yaml' 2>/dev/null) \
+PROJECT_SOURCES := $(shell find super4dr_core super4dr_ros msg_adapters -name '*.py' -o -name '*.xml' -o -name '*.yaml' -o -name '*.pt' -o -name '*.md' 2>/dev/null) \
 	$(wildcard config/* launch/* scripts/* resource/*) setup.py setup.cfg package.xml
 DATA ?= ../shared/data/vod_radar_xyz
 
