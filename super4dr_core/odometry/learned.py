@@ -16,15 +16,29 @@ __all__ = ["LearnedMotion"]
 
 
 class LearnedMotion:
+    """Scan-by-scan inference of a trained network (`from_network` for one already loaded)."""
+
     def __init__(self, config: ModelConfig) -> None:
         import torch
 
         from super4dr_core.odometry.train import load_checkpoint
 
-        self.config = config
         if config.threads:
             torch.set_num_threads(config.threads)
-        self.net, self.checkpoint = load_checkpoint(config.path)
+        net, checkpoint = load_checkpoint(config.path)
+        self._setup(net, checkpoint)
+
+    @classmethod
+    def from_network(cls, net) -> LearnedMotion:
+        """Inference with a network in memory (e.g. validation during training)."""
+        self = cls.__new__(cls)
+        self._setup(net, None)
+        return self
+
+    def _setup(self, net, checkpoint: dict | None) -> None:
+        import torch
+
+        self.net, self.checkpoint = net, checkpoint
         self._torch = torch
         self.reset()
 
@@ -33,41 +47,39 @@ class LearnedMotion:
         self._history: deque = deque(maxlen=self.net.config.target_scans)
         self._last: np.ndarray | None = None
         self._hidden = None
-        self._encoding = None  # the last scan's (F, H)
         self._rng = np.random.default_rng(0)
 
     def step(self, scan: RadarScan, prior: np.ndarray | None = None) -> np.ndarray:
         """T_prev_curr (4, 4) from the previous scan to this one, starting from `prior` (a motion guess, e.g.
         constant velocity; None: the network's last step); identity for the first. The target is built from
         the last scans posed by the network's own steps."""
-        from super4dr_core.odometry.network import batch_scans, build_target, gather_encodings, prepare_scan
+        from super4dr_core.odometry.network import prepare_scan
 
-        config = self.net.config
-        cur = prepare_scan(scan.xyz, scan.rrv, scan.rcs, config, self._rng, scan.stamp_ns)
+        cur = prepare_scan(scan.xyz, scan.rrv, scan.rcs, self.net.config, self._rng, scan.stamp_ns)
+        return self.step_prepared(cur, prior)
+
+    def step_prepared(self, cur, prior: np.ndarray | None = None) -> np.ndarray:
+        """`step` for a scan already through `prepare_scan` (a PreparedScan)."""
+        from super4dr_core.odometry.network import batch_scans, build_target, gather_encodings
+
+        torch = self._torch
         T = np.eye(4)
-        if self._history:
-            torch = self._torch
+        with torch.no_grad():
+            if not self._history:  # the first scan: only encoded, for the next step's target
+                self._history.append((cur, T, self.net.encode(*batch_scans([cur]))[:2]))
+                return T
             guess = self._last if prior is None else prior
             guess_t = None if guess is None else (torch.as_tensor(guess[None, :3, :3], dtype=torch.float32),
                                                    torch.as_tensor(guess[None, :3, 3], dtype=torch.float32))
             scans, poses, encodings = zip(*self._history)
-            target, idx = build_target(list(scans), list(poses), config, self._rng)
+            target, idx = build_target(list(scans), list(poses), self.net.config, self._rng)
             encoding = gather_encodings(list(encodings), torch.from_numpy(idx)[None])
-            with torch.no_grad():
-                out = self.net(batch_scans([cur]), batch_scans([target]), self._hidden, guess_t, encoding)
-            self._hidden = out.hidden
-            self._encoding = (out.features_source, out.clusters_source)
-            T[:3, :3] = out.R[0].double().numpy()
-            T[:3, 3] = out.t[0].double().numpy()
-            u, _, vt = np.linalg.svd(T[:3, :3])  # float32 -> exactly orthonormal
-            T[:3, :3] = u @ vt
-            self._last = T
-        if self._history:
-            pose = self._history[-1][1] @ T
-        else:  # the first scan: encode it for the next step's target
-            pose = np.eye(4)
-            with self._torch.no_grad():
-                xyz, feats, labels = batch_scans([cur])
-                self._encoding = self.net.encode(xyz, feats, labels)[:2]
-        self._history.append((cur, pose, self._encoding))
+            out = self.net(batch_scans([cur]), batch_scans([target]), self._hidden, guess_t, encoding)
+        self._hidden = out.hidden
+        T[:3, :3] = out.R[0].double().numpy()
+        T[:3, 3] = out.t[0].double().numpy()
+        u, _, vt = np.linalg.svd(T[:3, :3])  # float32 -> exactly orthonormal
+        T[:3, :3] = u @ vt
+        self._last = T
+        self._history.append((cur, poses[-1] @ T, (out.features_source, out.clusters_source)))
         return T

@@ -160,26 +160,18 @@ def run_segment_batch(net: RadarOdometryNet, objective: SelfSupervisedObjective,
     return total + cm, sums
 
 
-@torch.no_grad()
 def infer_sequence(net: RadarOdometryNet, scans: list[PreparedScan]) -> np.ndarray:
-    """Poses (K, 4, 4) of a whole sequence, first = identity, GRU state carried, each step from the last one
-    (constant velocity), the target from the last target_scans scans posed by the network's own steps."""
+    """Poses (K, 4, 4) of a whole sequence, first = identity, as the learned estimator runs it (GRU state
+    carried, each step from the last one, targets posed by the network's own steps)."""
+    from super4dr_core.odometry.learned import LearnedMotion
+
     net.eval()
-    M = net.config.target_scans
-    rng = np.random.default_rng(0)
+    motion = LearnedMotion.from_network(net)
     poses = [np.eye(4)]
-    encodings = [net.encode(*batch_scans([s]))[:2] for s in scans]
-    hidden = prior = None
-    for k in range(1, len(scans)):
-        lo = max(0, k - M)
-        target, idx = build_target(scans[lo:k], poses[lo:k], net.config, rng)
-        out = net(batch_scans([scans[k]]), batch_scans([target]), hidden, prior,
-                  gather_encodings(encodings[lo:k], torch.from_numpy(idx)[None]))
-        hidden, prior = out.hidden, (out.R, out.t)
-        step = np.eye(4)
-        step[:3, :3] = out.R[0].double().numpy()
-        step[:3, 3] = out.t[0].double().numpy()
-        poses.append(poses[-1] @ step)
+    for k, scan in enumerate(scans):
+        step = motion.step_prepared(scan)
+        if k:
+            poses.append(poses[-1] @ step)
     return np.asarray(poses)
 
 
