@@ -1,5 +1,5 @@
-"""Benchmark: our geometric odometry, the learned estimator (network step refined by the registration, and the
-network alone) and KISS-ICP (Python API, frame-to-map, voxel 0.5 m, max range 100 m) on the same frames of every
+"""Benchmark: our geometric odometry, the learned estimator (network step refined by the registration, keeping
+the network's rotation (`learned`, the default) or the registration's (`learned_reg`), and the network alone) and KISS-ICP (Python API, frame-to-map, voxel 0.5 m, max range 100 m) on the same frames of every
 bag in a data folder, in one process. Prints a table and writes JSON.
 
     python bench/bench_odometry.py --data ../shared/data/vod_radar_xyz [--model CKPT] [--out out/bench/odometry.json]
@@ -33,13 +33,15 @@ def find_bags(data: Path) -> list[Path]:
     return sorted(p.parent for p in data.glob("*/metadata.yaml"))
 
 
-def run_ours(scans, model: str = "", refine: bool = True) -> tuple[np.ndarray, list[float]]:
+def run_ours(scans, model: str = "", refine: bool = True, rotation: str = "network"
+             ) -> tuple[np.ndarray, list[float]]:
     from super4dr_core.config import from_dict
     from super4dr_core.odometry import OdometryConfig
     from super4dr_core.odometry.nn_grid import warm_up
 
     warm_up()
-    odo = RadarOdometry(from_dict(OdometryConfig, {"model": {"path": model, "refine": refine}}))
+    model_cfg = {"path": model, "refine": refine, "rotation": rotation}
+    odo = RadarOdometry(from_dict(OdometryConfig, {"model": model_cfg}))
     poses, times = [], []
     for s in scans:
         t0 = time.perf_counter()
@@ -87,6 +89,7 @@ def main() -> int:
     model = args.model or (str(SHIPPED) if SHIPPED.exists() else "")
     if model:
         methods["learned"] = lambda scans: run_ours(scans, model, refine=True)
+        methods["learned_reg"] = lambda scans: run_ours(scans, model, refine=True, rotation="registration")
         methods["network"] = lambda scans: run_ours(scans, model, refine=False)
     methods["kiss"] = run_kiss  # last: its TBB worker threads outlive each call and would compete
     rows = [{"bag": name, "frames": len(scans)} for name, scans, _ in recordings]

@@ -36,6 +36,7 @@ super4dr_odometry:
     model:                        # the learned estimator (super4dr train); empty path: geometric only
       path: ""
       refine: true                # the network's step guides the scan-to-map registration; false: network alone
+      rotation: network           # refined: keep the network's rotation (translation from the registration) or registration
       threads: 1                  # torch threads; one is fastest for a 256-point pair
     fields:
       x: x

@@ -169,15 +169,23 @@ def test_training_writes_a_weights_only_checkpoint_and_resumes(tiny_checkpoint):
 def test_learned_estimator_in_radar_odometry(tiny_checkpoint):
     tmp, _, _ = tiny_checkpoint
     scans, _ = simple_world.scans(30, seed=3)
-    for refine in (True, False):
-        odo = RadarOdometry(from_dict(OdometryConfig, {"model": {"path": str(tmp / "ckpt.pt"), "refine": refine}}))
-        poses, statuses = [], set()
+    for refine, rotation in ((True, "network"), (True, "registration"), (False, "network")):
+        model = {"path": str(tmp / "ckpt.pt"), "refine": refine, "rotation": rotation}
+        odo = RadarOdometry(from_dict(OdometryConfig, {"model": model}))
+        poses, statuses, rotation_gaps = [], set(), []
         for s in scans:
             poses.append(odo.register_scan(s))
             statuses.add(odo.last_step.status)
+            if len(poses) > 1:  # the step's rotation against the network's
+                step = np.linalg.inv(poses[-2]) @ poses[-1]
+                rotation_gaps.append(np.abs(step[:3, :3] - odo.learned._last[:3, :3]).max())
         statuses.discard("initialized")
         assert np.isfinite(np.asarray(poses)).all()
         assert statuses == ({"registered"} if refine else {"learned"})
+        if rotation == "network":  # refined or not, the rotation is the network's
+            assert max(rotation_gaps) < 1e-6
+        else:  # the registration moved it
+            assert max(rotation_gaps) > 1e-4
     odo.reset()
     assert not odo.learned._history and odo.learned._hidden is None
     with pytest.raises(Exception, match="model.path"):
@@ -267,8 +275,8 @@ def test_training_and_inference_with_a_submap_target(tmp_path):
 
 def test_shipped_checkpoint_tracks_a_real_vod_sequence(vod_bag):
     """The shipped checkpoint (trained self-supervised on the five shared VoD bags) loads weights_only with the
-    network of its training config, and the network alone tracks a real VoD sequence with the accuracy of the
-    model card (delft_23: t_rel 0.027 m/m, r_rel 0.037 deg/m; KISS-ICP there: 0.028 / 0.040)."""
+    network of its training config, and tracks a real VoD sequence with the accuracy of the model card, alone and
+    refined (delft_23: t_rel 0.027 / 0.029 m/m, r_rel 0.037 / 0.038 deg/m; KISS-ICP there: 0.028 / 0.040)."""
     from pathlib import Path
 
     import super4dr_core.odometry as odometry_pkg
@@ -283,7 +291,10 @@ def test_shipped_checkpoint_tracks_a_real_vod_sequence(vod_bag):
     with BagReader(vod_bag) as bag:
         scans = list(bag.radar_scans("/radar/points"))
         gt = Trajectory(*bag.odometry("/ground_truth/odom"))
-    odo = RadarOdometry(from_dict(OdometryConfig, {"model": {"path": str(models / "vod_xyz.pt"), "refine": False}}))
-    poses = [odo.register_scan(s) for s in scans]
-    m = evaluate_odometry(gt, Trajectory([s.stamp_ns for s in scans], np.asarray(poses)))
-    assert m.t_rel < 0.04 and m.r_rel < 0.06, (m.t_rel, m.r_rel)
+    # network alone (measured 0.0265 / 0.0373) and refined by the registration (default, 0.0291 / 0.0378)
+    for refine, limits in ((False, (0.04, 0.06)), (True, (0.035, 0.05))):
+        odo = RadarOdometry(from_dict(OdometryConfig, {"model": {"path": str(models / "vod_xyz.pt"),
+                                                                 "refine": refine}}))
+        poses = [odo.register_scan(s) for s in scans]
+        m = evaluate_odometry(gt, Trajectory([s.stamp_ns for s in scans], np.asarray(poses)))
+        assert m.t_rel < limits[0] and m.r_rel < limits[1], (refine, m.t_rel, m.r_rel)

@@ -82,10 +82,13 @@ class DopplerConfig:
 @dataclass
 class ModelConfig:
     """The learned estimator: a checkpoint of `super4dr train` (empty: none). `refine`: the network's step is the
-    motion guess of the scan-to-map registration (which then runs as usual); off: the network's poses alone."""
+    motion guess of the scan-to-map registration (which then runs as usual); off: the network's poses alone.
+    `rotation` (refined mode): whose rotation the step keeps, the network's (translation from the registration:
+    measured best, the network drifts half as much in rotation) or the registration's."""
 
     path: str = ""
     refine: bool = True
+    rotation: Literal["network", "registration"] = "network"
     threads: int = 1  # torch threads at inference: one is fastest for a 256-point pair (0: torch's default)
 
 
@@ -100,6 +103,8 @@ class OdometryConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
 
     def validate(self) -> None:
+        if self.model.rotation not in ("network", "registration"):
+            raise ConfigError(f"model.rotation must be 'network' or 'registration', got {self.model.rotation!r}")
         if self.estimator == "learned" and not self.model.path:
             raise ConfigError("estimator 'learned' needs model.path (a checkpoint of `super4dr train`)")
 

@@ -205,6 +205,8 @@ class RadarOdometry:
                                              correspondences=result.correspondences,
                                              covariance=self.covariance.copy(), **base), dt)
         T = self._fuse_motion_prior(T_pred, result.T, result.covariance)
+        if self.learned is not None and cfg.model.rotation == "network":
+            T[:3, :3] = T_pred[:3, :3]  # the registration's translation under the network's rotation
         message = ""
         if ego is not None and ego.valid and dt > 0:
             T, message = self._fuse_doppler(T, result.covariance[:3, :3], ego, dt)

@@ -292,8 +292,9 @@ class CostVolume(nn.Module):
         point_cost = (torch.softmax(self.w_cost(rel), dim=2) * cost).sum(2)  # point-to-patch
         rel_s = gather(xs, nbr_s) - xs.unsqueeze(2)
         patch = (torch.softmax(self.w_patch(rel_s), dim=2) * gather(point_cost, nbr_s)).sum(2)  # patch-to-patch
-        proximity = -rel.square().sum(-1) / (2 * torch.exp(2 * self.log_sigma))
-        return patch, proximity + self.match(cost).squeeze(-1), nbr_t, rel.square().sum(-1).min(-1).values
+        d2 = rel.square().sum(-1)  # (B, N, K)
+        proximity = -d2 / (2 * torch.exp(2 * self.log_sigma))
+        return patch, proximity + self.match(cost).squeeze(-1), nbr_t, d2.min(-1).values
 
 
 def planar_kabsch(src: torch.Tensor, dst: torch.Tensor, w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
