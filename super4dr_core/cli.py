@@ -183,7 +183,7 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
         (out / "ablation.json").write_text(json.dumps(rows, indent=2))
         print(table)
         return 0
-    metrics = optimize_and_export(inp, config, out, progress=bar(f"optimize ({config.strategy})"))
+    metrics, _ = optimize_and_export(inp, config, out, progress=bar(f"optimize ({config.strategy})"))
     print(json.dumps({k: v for k, v in metrics.items() if k not in ("events",)}, indent=2))
     return 0
 

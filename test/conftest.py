@@ -48,3 +48,23 @@ def ros_probe():
     probe = RosProbe("super4dr_test_probe")
     yield probe
     probe.close()
+
+
+@pytest.fixture(scope="session")
+def street_recording(tmp_path_factory):
+    """A factory of simulated street recordings (160x120 camera at 5 Hz): street_recording(seconds, seed) records
+    once per (seconds, seed) in the session and returns the rosbag2 folder."""
+    from super4dr_core.sim.config import CameraConfig, SimConfig
+    from super4dr_core.sim.record import record
+
+    made: dict[tuple[float, int], Path] = {}
+
+    def make(seconds: float, seed: int) -> Path:
+        if (seconds, seed) not in made:
+            out = tmp_path_factory.mktemp(f"street_{seconds:g}s_seed{seed}") / "rec"
+            record(SimConfig(scene="street", seconds=seconds, seed=seed,
+                             camera=CameraConfig(width=160, height=120, rate_hz=5.0)), out)
+            made[(seconds, seed)] = out
+        return made[(seconds, seed)]
+
+    return make

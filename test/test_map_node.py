@@ -18,14 +18,8 @@ NODE = "/super4dr_map_optimizer"
 
 
 @pytest.fixture(scope="module")
-def recording(tmp_path_factory):
-    from super4dr_core.sim.config import CameraConfig, SimConfig
-    from super4dr_core.sim.record import record
-
-    out = tmp_path_factory.mktemp("map_node_rec") / "rec"
-    record(SimConfig(scene="street", seconds=8.0, seed=5, camera=CameraConfig(width=160, height=120, rate_hz=5.0)),
-           out)
-    return out
+def recording(street_recording):
+    return street_recording(8.0, 5)
 
 
 def _map_node(tmp_path, recording, *params: str):

@@ -18,14 +18,8 @@ from super4dr_core.mapping.run import ablation, format_ablation
 
 
 @pytest.fixture(scope="module")
-def small_recording(tmp_path_factory):
-    from super4dr_core.sim.config import CameraConfig, SimConfig
-    from super4dr_core.sim.record import record
-
-    out = tmp_path_factory.mktemp("map_rec") / "rec"
-    record(SimConfig(scene="street", seconds=6.0, seed=3, camera=CameraConfig(width=160, height=120, rate_hz=5.0)),
-           out)
-    return out
+def small_recording(street_recording):
+    return street_recording(6.0, 3)
 
 
 @pytest.fixture(scope="module")

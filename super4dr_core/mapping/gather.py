@@ -8,6 +8,7 @@ stamp falls in a gap of the odometry longer than `max_pose_gap_s`, or before it 
 
 from __future__ import annotations
 
+import bisect
 from collections import deque
 from dataclasses import dataclass
 
@@ -88,10 +89,9 @@ class KeyframeGatherer:
         """T_odom_base at `stamp_ns`; None while the odometry has not reached it yet, False if it never will."""
         if not self._poses or stamp_ns > self._poses[-1][0]:
             return None
-        stamps = np.fromiter((s for s, _ in self._poses), np.int64, len(self._poses))
-        j = int(np.searchsorted(stamps, stamp_ns))
+        j = bisect.bisect_left(self._poses, stamp_ns, key=lambda p: p[0])
         if j == 0:
-            return self._poses[0][1].copy() if stamps[0] == stamp_ns else False
+            return self._poses[0][1].copy() if self._poses[0][0] == stamp_ns else False
         (s0, T0), (s1, T1) = self._poses[j - 1], self._poses[j]
         if (s1 - s0) * 1e-9 > self.config.max_pose_gap_s:
             return False

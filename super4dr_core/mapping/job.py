@@ -100,7 +100,6 @@ class MapJob:
 
     def _run(self) -> None:
         from super4dr_core.errors import Super4DRError
-        from super4dr_core.mapping.export import read_points_colors_ply
         from super4dr_core.mapping.run import optimize_and_export
 
         try:
@@ -108,9 +107,9 @@ class MapJob:
             inp = self.spool.load(voxel_size_m=self.voxel_size_m, max_keyframes=self.max_keyframes)
             self._set(state="optimizing", keyframes=len(inp.keyframes), radar_points=len(inp.points))
             log.info("job %s: %d keyframes, %d radar points", self.job_id, len(inp.keyframes), len(inp.points))
-            metrics = optimize_and_export(inp, self.config, self.out_dir, progress=self._progress,
-                                          should_stop=self._stop.is_set)
-            self.dense_points, self.dense_colors = read_points_colors_ply(self.out_dir / "dense_map.ply")
+            metrics, result = optimize_and_export(inp, self.config, self.out_dir, progress=self._progress,
+                                                  should_stop=self._stop.is_set)
+            self.dense_points, self.dense_colors = result.dense_points, result.dense_colors
             self.metrics = metrics
             cancelled = bool(metrics.get("cancelled"))
             self._set(state="cancelled" if cancelled else "done",

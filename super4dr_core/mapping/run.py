@@ -53,8 +53,10 @@ def evaluate(result: OptimizedMap, inp: MappingInput, optimizer: MapOptimizer, *
 
 def optimize_and_export(inp: MappingInput, config: MapOptimizerConfig, out_dir: str | Path, *,
                         progress: Callable[[Progress], None] | None = None,
-                        should_stop: Callable[[], bool] | None = None, renders: int = 8) -> dict[str, Any]:
-    """Run one optimization of `inp`, write the output folder, return the metrics (also in metrics.json)."""
+                        should_stop: Callable[[], bool] | None = None, renders: int = 8
+                        ) -> tuple[dict[str, Any], OptimizedMap]:
+    """Run one optimization of `inp`, write the output folder, return the metrics (also in metrics.json) and the
+    optimized map."""
     import yaml
 
     from super4dr_core.config import to_dict
@@ -75,7 +77,7 @@ def optimize_and_export(inp: MappingInput, config: MapOptimizerConfig, out_dir: 
     for i, (rendered, real) in zip(pick, optimizer.render_views(result, inp.keyframes, pick), strict=True):
         write_png(out / "renders" / f"view_{i:04d}.png", np.concatenate([rendered, real], 1))
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
-    return metrics
+    return metrics, result
 
 
 def ablation(inp: MappingInput, config: MapOptimizerConfig, out_dir: str | Path, *,
@@ -90,8 +92,8 @@ def ablation(inp: MappingInput, config: MapOptimizerConfig, out_dir: str | Path,
         cfg = deepcopy(config)
         cfg.strategy = "vanilla" if step == "baseline" else "radar"
         cfg.modules = MapOptimizerConfig.ablation(step)
-        m = optimize_and_export(inp, cfg, Path(out_dir) / step,
-                                progress=progress_factory(step) if progress_factory else None)
+        m, _ = optimize_and_export(inp, cfg, Path(out_dir) / step,
+                                   progress=progress_factory(step) if progress_factory else None)
         rows.append({"row": step, **m})
     return rows
 
