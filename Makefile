@@ -9,7 +9,7 @@ PROJECT_SOURCES := $(shell find super4dr_core super4dr_ros msg_adapters -name '*
 	$(wildcard config/* launch/* scripts/* resource/*) setup.py setup.cfg package.xml
 DATA ?= ../shared/data/vod_radar_xyz
 
-.PHONY: setup demo test bench bench-ablation bench-mapping-convergence bench-mapping-ablation clean
+.PHONY: setup demo test bench bench-ablation bench-loo bench-mapping-convergence bench-mapping-ablation clean
 setup: $(VENV)/.project-stamp
 
 $(VENV)/.deps-stamp: requirements.txt
@@ -34,8 +34,11 @@ bench: setup
 	$(ROSENV) && $(PY) bench/bench_odometry.py --data $(DATA) && $(PY) bench/bench_node_latency.py && $(PY) bench/bench_simulate.py \
 		&& $(PY) bench/bench_mapping.py --speed --quality
 
-bench-ablation: setup  # the loss ablation (trains 7 networks, 2 epochs each: about 65 min)
+bench-ablation: setup  # the loss ablation (trains 7 networks, one epoch each: about 35 min)
 	$(ROSENV) && $(PY) bench/bench_loss_ablation.py --data $(DATA)
+
+bench-loo: setup  # the shipped training recipe, leave-one-out over the VoD bags (5 trainings: about 25 min)
+	$(ROSENV) && $(PY) bench/bench_odometry_loo.py --data $(DATA)
 
 bench-mapping-convergence: setup  # a 50-view, 50k-gaussian run and a 4x longer one (about 45 min)
 	$(ROSENV) && $(PY) bench/bench_mapping.py --convergence

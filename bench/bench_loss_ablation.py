@@ -1,11 +1,12 @@
 """Benchmark: the paper's loss ablation ("The effects of different self-supervised loss terms") on a
 leave-one-out split of the VoD bags: train one network per set of terms on all bags but the held-out one, with the
 same seed, schedule and epochs, then t_rel / r_rel of the network alone and refined by the registration on the
-held-out bag, and the untrained network (its soft-ICP start) for reference. Slow: about (variants x epochs x
+held-out bag, and the untrained network (its soft-ICP start) for reference. The schedule is the shipped
+checkpoint's (train_vod_xyz.yaml: one epoch) unless --epochs says otherwise. Slow: about (variants x epochs x
 4.5 min) on two cores.
 
     python bench/bench_loss_ablation.py [--data ../shared/data/vod_radar_xyz] [--holdout vod_delft_23]
-                                        [--epochs 2] [--out out/bench/loss_ablation.json]
+                                        [--epochs E] [--out out/bench/loss_ablation.json]
 """
 
 from __future__ import annotations
@@ -60,11 +61,16 @@ def evaluate(ckpt: Path, bag: Path) -> dict[str, float]:
     return out
 
 
+def report(row: dict) -> None:
+    print(f"{row['variant']:24s} network t_rel {row['network_t_rel']:.4f} r_rel {row['network_r_rel']:.4f} | "
+          f"refined t_rel {row['refined_t_rel']:.4f} r_rel {row['refined_r_rel']:.4f}", flush=True)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", type=Path, default=Path("../shared/data/vod_radar_xyz"))
     ap.add_argument("--holdout", default="vod_delft_23")
-    ap.add_argument("--epochs", type=int, default=2)
+    ap.add_argument("--epochs", type=int, default=None, help="default: the shipped training config's")
     ap.add_argument("--out", type=Path, default=Path("out/bench/loss_ablation.json"))
     args = ap.parse_args()
     bags = sorted(p.parent for p in args.data.glob("*/metadata.yaml"))
@@ -73,12 +79,14 @@ def main() -> int:
         print(f"no {args.holdout} under {args.data}: nothing to benchmark", file=sys.stderr)
         return 0
     base = to_dict(load_yaml(TrainConfig, CONFIG))
-    base["epochs"] = args.epochs
+    if args.epochs is not None:
+        base["epochs"] = args.epochs
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         untrained = Path(tmp) / "untrained.pt"
         save_untrained(from_dict(TrainConfig, base), untrained)
         rows.append({"variant": "untrained (soft ICP)", **evaluate(untrained, held[0])})
+        report(rows[-1])
         for name, terms in VARIANTS.items():
             data = json.loads(json.dumps(base))
             for term in TERMS:
@@ -90,12 +98,10 @@ def main() -> int:
             ckpt = Path(tmp) / "ckpt.pt"
             ckpt.unlink(missing_ok=True)
             train(seqs, cfg, ckpt)
-            row = {"variant": name, **evaluate(ckpt, held[0])}
-            rows.append(row)
-            print(f"{name:24s} network t_rel {row['network_t_rel']:.4f} r_rel {row['network_r_rel']:.4f} | "
-                  f"refined t_rel {row['refined_t_rel']:.4f} r_rel {row['refined_r_rel']:.4f}", flush=True)
+            rows.append({"variant": name, **evaluate(ckpt, held[0])})
+            report(rows[-1])
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"holdout": args.holdout, "epochs": args.epochs, "rows": rows}, indent=2))
+    args.out.write_text(json.dumps({"holdout": args.holdout, "epochs": base["epochs"], "rows": rows}, indent=2))
     print(f"wrote {args.out}")
     return 0
 
