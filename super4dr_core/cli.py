@@ -70,7 +70,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from super4dr_ros.replay import ReplayOptions, replay
 
     options = ReplayOptions(rate=args.rate, topics=args.topics, start_s=args.start, duration_s=args.duration,
-                            loop=args.loop, wait_subscribers_s=args.wait)
+                            loop=args.loop, wait_subscribers_s=args.wait, min_subscribers=args.subscribers)
     rclpy.init()
     try:
         n = replay(args.bag, options, log=lambda m: print(m, file=sys.stderr))
@@ -217,6 +217,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--duration", type=float, default=None, help="play only D seconds")
     r.add_argument("--loop", action="store_true", help="play again and again")
     r.add_argument("--wait", type=float, default=10.0, help="seconds to wait for a subscriber before starting")
+    r.add_argument("--subscribers", type=int, default=1,
+                   help="start once some topic has this many subscribers (e.g. 2 for two nodes on one topic; 0: "
+                        "do not wait)")
     r.set_defaults(func=_cmd_replay)
 
     s = sub.add_parser("simulate", help="record a simulated 4D radar + camera sequence with ground truth")

@@ -152,7 +152,9 @@ def main(argv: list[str] | None = None) -> int:
                                             30):
             raise RuntimeError(f"map_optimizer_node did not come up; see {out / 'map_optimizer_node.log'}")
         t = time.monotonic()
+        # with both nodes on the radar topic, the replay starts once it has matched the two
         replay = subprocess.Popen([str(bindir / "super4dr"), "replay", str(bag), "--rate", str(args.rate),
+                                   "--subscribers", "2" if mapping else "1",
                                    "--topics", "/radar/points", *(camera if mapping else [])],
                                   start_new_session=True)
         probe.spin_until(lambda: len(odoms) >= n_scans, n_scans * 0.1 / args.rate + 60)

@@ -71,8 +71,10 @@ def test_replay_optimize_and_publish_a_map_better_than_the_radar_map(recording, 
         assert not early.success and "no keyframes" in early.message
         with BagReader(recording) as bag:
             n_scans = bag.count("/radar/points")
-        replay = start([exe("super4dr"), "replay", str(recording), "--rate", "2", "--topics", "/radar/points",
-                        "/camera/image_raw", "/camera/camera_info"], tmp_path / "replay.log")
+        # both nodes take the radar: start once the replay has matched the two (a fresh process discovers one,
+        # then the other; with one, the later one could miss the first scans)
+        replay = start([exe("super4dr"), "replay", str(recording), "--rate", "2", "--subscribers", "2", "--topics",
+                        "/radar/points", "/camera/image_raw", "/camera/camera_info"], tmp_path / "replay.log")
         assert ros_probe.spin_until(lambda: len(odoms) >= n_scans, 90), f"{len(odoms)} of {n_scans} odometry"
         assert replay.wait(30) == 0, (tmp_path / "replay.log").read_text()
         ros_probe.spin_until(lambda: False, 1.0)
