@@ -103,8 +103,6 @@ class OdometryConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
 
     def validate(self) -> None:
-        if self.model.rotation not in ("network", "registration"):
-            raise ConfigError(f"model.rotation must be 'network' or 'registration', got {self.model.rotation!r}")
         if self.estimator == "learned" and not self.model.path:
             raise ConfigError("estimator 'learned' needs model.path (a checkpoint of `super4dr train`)")
 
