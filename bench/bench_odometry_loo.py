@@ -19,7 +19,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench_loss_ablation import CONFIG, evaluate  # noqa: E402
+from bench_loss_ablation import CONFIG, evaluate, report  # noqa: E402
 
 from super4dr_core.config import load_yaml  # noqa: E402
 from super4dr_core.odometry.train import TrainConfig, load_sequence, needs_teacher_poses, train  # noqa: E402
@@ -41,13 +41,11 @@ def main() -> int:
         for held in bags:
             ckpt = Path(tmp) / f"without_{held.name}.pt"
             train([s for name, s in seqs.items() if name != held.name], load_yaml(TrainConfig, CONFIG), ckpt)
-            rows.append({"held_out": held.name, **evaluate(ckpt, held)})
-            r = rows[-1]
-            print(f"{held.name:14s} network t_rel {r['network_t_rel']:.4f} r_rel {r['network_r_rel']:.4f} | "
-                  f"refined t_rel {r['refined_t_rel']:.4f} r_rel {r['refined_r_rel']:.4f}", flush=True)
+            metrics = evaluate(ckpt, held)
+            rows.append({"held_out": held.name, **metrics})
+            report({"variant": held.name, **metrics})
     mean = {k: float(np.mean([r[k] for r in rows])) for k in rows[0] if k != "held_out"}
-    print(f"{'MEAN':14s} network t_rel {mean['network_t_rel']:.4f} r_rel {mean['network_r_rel']:.4f} | "
-          f"refined t_rel {mean['refined_t_rel']:.4f} r_rel {mean['refined_r_rel']:.4f}")
+    report({"variant": "MEAN", **mean})
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({"config": str(CONFIG), "folds": rows, "mean": mean}, indent=2))
     print(f"wrote {args.out}")
