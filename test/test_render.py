@@ -57,6 +57,46 @@ def test_numba_matches_torch_forward_and_backward(seed):
         assert float(ga.abs().max()) > 0
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_alpha_extent_binning_changes_nothing_but_the_work(seed, monkeypatch):
+    # binning by the box where alpha >= 1/255 (per axis, opacity-aware) must give the image and gradients of
+    # binning by the 3-sigma square, with fewer gaussian-tile pairs: faint and elongated gaussians here
+    from super4dr_core.mapping.render import rasterize
+
+    m, q, s, o, c, cam = scene(300, seed, W=64, H=48)
+    s = s * torch.tensor([3.0, 0.3, 1.0], dtype=s.dtype)
+    o = o * 0.1
+
+    def run():
+        ps = [t.clone().requires_grad_(True) for t in (m, q, s, o, c)]
+        r = render(*ps, cam, backend="numba")
+        loss = (r.rgb ** 2).sum() + 0.1 * r.depth.sum() + r.normal.sum() + r.alpha.sum()
+        return r.rgb.detach(), r.alpha.detach(), torch.autograd.grad(loss, ps)
+
+    pairs = {}
+    real = rasterize.tile_extents
+
+    def counting(conics, opacities, radii):
+        ext = real(conics, opacities, radii)
+        pairs["tight"] = ext
+        return ext
+
+    monkeypatch.setattr(rasterize, "tile_extents", counting)
+    tight = run()
+    ext_tight = pairs["tight"]
+    monkeypatch.setattr(rasterize, "tile_extents",
+                        lambda conics, opacities, radii: np.repeat(radii.numpy().astype(np.float64)[:, None], 2, 1))
+    square = run()
+    assert torch.allclose(tight[0], square[0], atol=1e-12) and torch.allclose(tight[1], square[1], atol=1e-12)
+    assert float(tight[1].max()) > 0.3
+    for ga, gb in zip(tight[2], square[2], strict=True):
+        assert torch.allclose(ga, gb, atol=1e-10, rtol=1e-8)
+    radii = project(m, q, s, torch.eye(4, dtype=m.dtype), torch.from_numpy(cam.K), cam.width, cam.height).radii
+    vis = radii.numpy() > 0
+    assert np.all(ext_tight[vis] <= radii.numpy()[vis, None])
+    assert ext_tight[vis].prod(1).sum() < 0.6 * (radii.numpy()[vis].astype(float) ** 2).sum()
+
+
 def _gsplat_projection_reference(mean, cov3d, K, W, H):
     """gsplat's persp_proj + eps2d, written out in numpy for one gaussian in the camera frame."""
     x, y, z = mean

@@ -14,42 +14,42 @@ POWER_MIN = -5.55  # below log(1/255): alpha < 1/255 for any opacity <= 1, so ex
 
 
 @njit(cache=True, nogil=True)
-def bin_gaussians(means2d, radii, depths, tile, tiles_x, tiles_y):
-    """Intersections of gaussians with tiles, sorted by (tile, depth): (gaussian ids, tile start offsets)."""
+def bin_gaussians(means2d, extents, depths, tile, tiles_x, tiles_y):
+    """Intersections of gaussians with tiles, sorted by (tile, depth): (gaussian ids, tile start offsets).
+
+    `extents` (N, 2) are the half widths in pixels of each gaussian's box (<= 0: not drawn).
+    """
     n = means2d.shape[0]
     lo = np.zeros((n, 2), np.int64)
     hi = np.zeros((n, 2), np.int64)
     total = 0
     for g in range(n):
-        r = radii[g]
-        if r <= 0:
+        ex, ey = extents[g, 0], extents[g, 1]
+        if ex <= 0 or ey <= 0:
             continue
-        x0 = min(max(int(np.floor((means2d[g, 0] - r) / tile)), 0), tiles_x)
-        x1 = min(max(int(np.ceil((means2d[g, 0] + r) / tile)), 0), tiles_x)
-        y0 = min(max(int(np.floor((means2d[g, 1] - r) / tile)), 0), tiles_y)
-        y1 = min(max(int(np.ceil((means2d[g, 1] + r) / tile)), 0), tiles_y)
+        x0 = min(max(int(np.floor((means2d[g, 0] - ex) / tile)), 0), tiles_x)
+        x1 = min(max(int(np.ceil((means2d[g, 0] + ex) / tile)), 0), tiles_x)
+        y0 = min(max(int(np.floor((means2d[g, 1] - ey) / tile)), 0), tiles_y)
+        y1 = min(max(int(np.ceil((means2d[g, 1] + ey) / tile)), 0), tiles_y)
         lo[g, 0], lo[g, 1], hi[g, 0], hi[g, 1] = x0, y0, x1, y1
         total += max(x1 - x0, 0) * max(y1 - y0, 0)
-    tile_of = np.empty(total, np.int64)
-    gid = np.empty(total, np.int64)
-    k = 0
+    # counting sort by tile of the intersections emitted in depth order (stable: equal depths keep id order)
+    n_tiles = tiles_x * tiles_y
+    offsets = np.zeros(n_tiles + 1, np.int64)
     for g in range(n):
         for ty in range(lo[g, 1], hi[g, 1]):
             for tx in range(lo[g, 0], hi[g, 0]):
-                tile_of[k] = ty * tiles_x + tx
-                gid[k] = g
-                k += 1
-    # stable two-pass sort: by depth, then by tile
-    order = np.argsort(depths[gid], kind="mergesort")
-    tile_of, gid = tile_of[order], gid[order]
-    order = np.argsort(tile_of, kind="mergesort")
-    tile_of, gid = tile_of[order], gid[order]
-    n_tiles = tiles_x * tiles_y
-    offsets = np.zeros(n_tiles + 1, np.int64)
-    for i in range(total):
-        offsets[tile_of[i] + 1] += 1
+                offsets[ty * tiles_x + tx + 1] += 1
     for t in range(n_tiles):
         offsets[t + 1] += offsets[t]
+    fill = offsets[:-1].copy()
+    gid = np.empty(total, np.int64)
+    for g in np.argsort(depths, kind="mergesort"):
+        for ty in range(lo[g, 1], hi[g, 1]):
+            for tx in range(lo[g, 0], hi[g, 0]):
+                t = ty * tiles_x + tx
+                gid[fill[t]] = g
+                fill[t] += 1
     return gid, offsets
 
 

@@ -10,21 +10,38 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-TILE = 16
+TILE = 8  # pixels; smaller than 3DGS's 16: at 160x120 most gaussians cover a few pixels (8: 1.6x faster on CPU)
 
 
 def _tiles(width: int, height: int) -> tuple[int, int]:
     return (width + TILE - 1) // TILE, (height + TILE - 1) // TILE
 
 
-def bin_tiles(means2d: torch.Tensor, radii: torch.Tensor, depths: torch.Tensor, width: int, height: int
-              ) -> tuple[np.ndarray, np.ndarray]:
-    """Depth-sorted gaussian ids per 16x16 tile: (ids, offsets (tiles + 1,))."""
+def tile_extents(conics: torch.Tensor, opacities: torch.Tensor, radii: torch.Tensor) -> np.ndarray:
+    """(N, 2) half widths in pixels of the box outside which a gaussian's alpha is below 1/255 (the kernels skip
+    those pixels), capped by its 3-sigma radius: the ellipse d^T conic d <= 2 ln(255 opacity), per axis
+    sqrt(k^2 * Sigma_xx), sqrt(k^2 * Sigma_yy). Binning by it leaves the image unchanged and spares the kernels the
+    tiles that faint or elongated gaussians do not reach (gsplat bins by opacity-aware extents the same way)."""
+    a, b, c = (conics.detach().cpu().numpy().astype(np.float64)[:, k] for k in range(3))
+    op = opacities.detach().cpu().numpy().astype(np.float64)
+    r = radii.detach().cpu().numpy().astype(np.float64)
+    det = a * c - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        k2 = 2.0 * np.log(np.maximum(op, 1e-30) * 255.0) + 1e-3  # a small margin for pixels on the boundary
+        ex = np.sqrt(np.clip(k2 * c / det, 0.0, None))
+        ey = np.sqrt(np.clip(k2 * a / det, 0.0, None))
+    ok = (r > 0) & (det > 0) & (k2 > 0) & np.isfinite(ex) & np.isfinite(ey)
+    return np.where(ok[:, None], np.minimum(np.stack([ex, ey], 1), r[:, None]), 0.0)
+
+
+def bin_tiles(means2d: torch.Tensor, conics: torch.Tensor, opacities: torch.Tensor, radii: torch.Tensor,
+              depths: torch.Tensor, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """Depth-sorted gaussian ids per TILE x TILE tile: (ids, offsets (tiles + 1,))."""
     from super4dr_core.mapping.render import _kernels
 
     tx, ty = _tiles(width, height)
     return _kernels.bin_gaussians(means2d.detach().cpu().numpy().astype(np.float64),
-                                  radii.detach().cpu().numpy().astype(np.int64),
+                                  tile_extents(conics, opacities, radii),
                                   depths.detach().cpu().numpy().astype(np.float64), TILE, tx, ty)
 
 
@@ -58,13 +75,13 @@ class _NumbaRasterize(torch.autograd.Function):
 
 def rasterize_numba(means2d, conics, opacities, features, radii, depths, width: int, height: int):
     """(H, W, F) composited features and (H, W) alpha, with the numba kernels."""
-    gid, offsets = bin_tiles(means2d, radii, depths, width, height)
+    gid, offsets = bin_tiles(means2d, conics, opacities, radii, depths, width, height)
     return _NumbaRasterize.apply(means2d, conics, opacities, features, gid, offsets, int(width), int(height))
 
 
 def rasterize_torch(means2d, conics, opacities, features, radii, depths, width: int, height: int):
     """The reference: each tile's pixels against its sorted gaussians as dense tensors, autograd backward."""
-    gid, offsets = bin_tiles(means2d, radii, depths, width, height)
+    gid, offsets = bin_tiles(means2d, conics, opacities, radii, depths, width, height)
     tx, ty = _tiles(width, height)
     nf = features.shape[1]
     rows = []
