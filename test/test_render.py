@@ -137,6 +137,34 @@ def test_projection_matches_gsplat_formulas(offaxis):
     assert np.allclose(np.abs(n), np.abs(R[:, 1]))
 
 
+def test_projection_prefilter_keeps_every_gaussian_a_view_can_show():
+    # gaussians all around the camera, many outside the view with footprints reaching into it: the cheap bound
+    # must keep every one the full projection finds valid, with the same conics, radii and normals
+    from super4dr_core.mapping.render.projection import _project_covariances
+
+    g = torch.Generator().manual_seed(3)
+    n = 4000
+    means = (torch.rand(n, 3, generator=g, dtype=torch.float64) - 0.5) * torch.tensor([40.0, 30.0, 30.0],
+                                                                                      dtype=torch.float64)
+    quats = torch.randn(n, 4, generator=g, dtype=torch.float64)
+    scales = torch.exp(torch.randn(n, 3, generator=g, dtype=torch.float64) * 1.2 - 1.0)
+    K = torch.tensor([[60.0, 0, 40], [0, 60.0, 30], [0, 0, 1]], dtype=torch.float64)
+    view = torch.eye(4, dtype=torch.float64)
+    p = project(means, quats, scales, view, K, 80, 60)
+    zs = torch.where(means[:, 2].abs() < 1e-6, torch.full_like(means[:, 2], 1e-6), means[:, 2])
+    lx, ly = (80 - 40) / 60 + 0.3 * 80 / 60, (60 - 30) / 60 + 0.3 * 60 / 60
+    tx = zs * torch.clamp(means[:, 0] / zs, -lx, lx)
+    ty = zs * torch.clamp(means[:, 1] / zs, -ly, ly)
+    conics, radii, valid, normals = _project_covariances(means, zs, tx, ty, p.means2d, quats, scales, view[:3, :3],
+                                                         K, 80, 60, 0.05, 1e4)
+    assert 200 < int(valid.sum()) < n // 2  # a mix of seen and unseen
+    outside = valid & ((p.means2d[:, 0] < 0) | (p.means2d[:, 0] > 80) | (p.means2d[:, 1] < 0)
+                       | (p.means2d[:, 1] > 60))
+    assert int(outside.sum()) > 20  # centres off the image whose footprint reaches in
+    assert torch.equal(p.valid, valid) and torch.equal(p.radii, radii)
+    assert torch.allclose(p.conics[valid], conics[valid]) and torch.allclose(p.normals[valid], normals[valid])
+
+
 def test_culling_and_radii():
     m = torch.tensor([[0.0, 0.0, 5.0], [0.0, 0.0, -5.0], [100.0, 0.0, 5.0]], dtype=torch.float64)
     q = torch.tensor([[1.0, 0, 0, 0]] * 3, dtype=torch.float64)

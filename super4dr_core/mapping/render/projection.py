@@ -47,12 +47,15 @@ def covariances(quats: torch.Tensor, scales: torch.Tensor) -> tuple[torch.Tensor
 
 def project(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, viewmat: torch.Tensor, K: torch.Tensor,
             width: int, height: int, *, near: float = 0.05, far: float = 1e4) -> Projected:
-    """Project gaussians (means (N,3), quats (N,4) wxyz, scales (N,3) > 0) into one camera."""
+    """Project gaussians (means (N,3), quats (N,4) wxyz, scales (N,3) > 0) into one camera.
+
+    The covariance math runs only on the gaussians a cheap bound cannot rule out (centre and an upper bound of the
+    screen radius, |J|_F^2 max(scale)^2 >= the 2D covariance's largest eigenvalue): what a view cannot show costs
+    one matrix product, and the outputs are those of projecting everything.
+    """
     Rw, tw = viewmat[:3, :3], viewmat[:3, 3]
     p = means @ Rw.T + tw
     x, y, z = p.unbind(-1)
-    cov_w, R = covariances(quats, scales)
-    cov_c = Rw @ cov_w @ Rw.T
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     zs = torch.where(z.abs() < 1e-6, torch.full_like(z, 1e-6), z)
     # gsplat's clamp: the Jacobian is evaluated at most 30% of the image beyond its border
@@ -60,6 +63,33 @@ def project(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, view
     lim_yp, lim_yn = (height - cy) / fy + 0.3 * height / fy, cy / fy + 0.3 * height / fy
     tx = zs * torch.minimum(torch.maximum(x / zs, -lim_xn), lim_xp)
     ty = zs * torch.minimum(torch.maximum(y / zs, -lim_yn), lim_yp)
+    means2d = torch.stack([fx * x / zs + cx, fy * y / zs + cy], -1)
+    n = means.shape[0]
+    with torch.no_grad():
+        jf2 = (fx / zs) ** 2 * (1 + (tx / zs) ** 2) + (fy / zs) ** 2 * (1 + (ty / zs) ** 2)
+        # the radius below is ceil(3 sqrt(lam)), lam <= lambda_max + EPS2D + sqrt(0.1)
+        r_ub = 3.0 * torch.sqrt(jf2 * scales.max(dim=1).values ** 2 + EPS2D + 0.5) + 2.0
+        u, v = means2d[:, 0], means2d[:, 1]
+        cand = ((z > near) & (z < far) & (u + r_ub > 0) & (u - r_ub < width) & (v + r_ub > 0)
+                & (v - r_ub < height))
+        idx = torch.nonzero(cand).squeeze(1)
+    conics_c, radii_c, valid_c, normals_c = _project_covariances(
+        p[idx], zs[idx], tx[idx], ty[idx], means2d[idx].detach(), quats[idx], scales[idx], Rw, K, width, height,
+        near, far)
+    conics = means.new_zeros(n, 3).index_copy(0, idx, conics_c)
+    normals = means.new_zeros(n, 3).index_copy(0, idx, normals_c)
+    radii = torch.zeros(n, dtype=torch.int32, device=means.device).index_copy(0, idx, radii_c)
+    valid = torch.zeros(n, dtype=torch.bool, device=means.device).index_copy(0, idx, valid_c)
+    return Projected(means2d, conics, z, normals, radii, valid)
+
+
+def _project_covariances(p, zs, tx, ty, means2d, quats, scales, Rw, K, width: int, height: int, near: float,
+                         far: float):
+    """EWA 2D covariances (as conics), 3-sigma radii, validity and camera-frame normals of camera-frame points."""
+    z = p[:, 2]
+    cov_w, R = covariances(quats, scales)
+    cov_c = Rw @ cov_w @ Rw.T
+    fx, fy = K[0, 0], K[1, 1]
     zero = torch.zeros_like(zs)
     J = torch.stack([fx / zs, zero, -fx * tx / (zs * zs), zero, fy / zs, -fy * ty / (zs * zs)], -1).reshape(-1, 2, 3)
     cov2 = J @ cov_c @ J.transpose(1, 2)
@@ -69,7 +99,6 @@ def project(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, view
     det = a * c - b * b
     det_safe = torch.where(det > 0, det, torch.ones_like(det))
     conics = torch.stack([c / det_safe, -b / det_safe, a / det_safe], -1)
-    means2d = torch.stack([fx * x / zs + cx, fy * y / zs + cy], -1)
     with torch.no_grad():
         mid = 0.5 * (a + c)
         lam = mid + torch.sqrt((mid * mid - det).clamp_min(0.1))
@@ -82,4 +111,4 @@ def project(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, view
     n_w = torch.gather(R, 2, axis[:, None, None].expand(-1, 3, 1)).squeeze(-1)
     n_c = n_w @ Rw.T
     facing = torch.where((n_c * p).sum(-1, keepdim=True) > 0, -1.0, 1.0).to(n_c.dtype)
-    return Projected(means2d, conics, z, n_c * facing, radii, valid)
+    return conics, radii, valid, n_c * facing
