@@ -221,7 +221,7 @@ def _T_odom_world(gt, est) -> np.ndarray:
 def _maps(out: Path, bag: Path, dense: np.ndarray | None, mapping: bool, T_odom_world: np.ndarray):
     """The maps of the report and their metrics against the recording's reference (when it has one), in the
     odometry frame (the reference moved there by the trajectory alignment)."""
-    from super4dr_core.eval.maps import crop_to_views, evaluate_map
+    from super4dr_core.eval.maps import crop_to_views, evaluate_maps_in_views
     from super4dr_core.geometry import transform_points
     from super4dr_core.mapping.export import read_points_colors_ply, read_points_ply
     from super4dr_core.mapping.spool import KeyframeSpool
@@ -244,12 +244,9 @@ def _maps(out: Path, bag: Path, dense: np.ndarray | None, mapping: bool, T_odom_
         maps["optimized map (map_optimizer_node)"] = (pts, cols)
     if reference is not None and mapping and len(raw):
         cams = [k.camera for k in KeyframeSpool(out / "spool").keyframes()]
-        ref = crop_to_views(reference, cams)
-        if len(ref):
-            for name, (pts, _) in maps.items():
-                if len(pts):
-                    metrics[name] = evaluate_map(pts, ref).as_dict()
-        reference = ref
+        metrics = {k: v.as_dict() for k, v in evaluate_maps_in_views({k: p for k, (p, _) in maps.items()},
+                                                                      reference, cams).items()}
+        reference = crop_to_views(reference, cams)
     return maps, metrics, reference, job_dir, job_metrics
 
 

@@ -38,6 +38,22 @@ def test_crop_to_views():
     assert len(crop_to_views(pts, [forward_camera()], max_depth_m=40)) == 1
 
 
+def test_maps_are_compared_inside_the_views_only():
+    from test_mapping_modules import forward_camera
+
+    from super4dr_core.eval.maps import evaluate_maps_in_views
+
+    cam = forward_camera()
+    ref = np.array([[10.0, 0, 1.5], [20.0, 0, 1.5], [60.0, 0, 1.5]])  # the far one is beyond the 40 m crop
+    est = {"good": ref + [0.1, 0, 0], "far_only": np.array([[60.0, 0, 1.5]]), "behind": np.array([[-10.0, 0, 1.5]]),
+           "with_far_extra": np.vstack([ref[:2], [[70.0, 0, 1.5]]])}
+    m = evaluate_maps_in_views(est, ref, [cam], max_depth_m=40, threshold_m=0.3)
+    assert set(m) == {"good", "with_far_extra"}  # nothing of the others lies inside the views
+    assert m["good"].fscore == 1.0 and m["good"].reference_points == 2
+    assert m["with_far_extra"].precision == 1.0 and m["with_far_extra"].points == 2  # beyond the crop: no error
+    assert evaluate_maps_in_views(est, ref + [0, 0, -50], [cam], max_depth_m=40) == {}
+
+
 def test_image_metrics():
     rng = np.random.default_rng(0)
     a = rng.random((32, 40, 3)).astype(np.float32)

@@ -48,7 +48,7 @@ def test_optimize_cli_writes_the_dense_map_and_improves_the_images(small_recordi
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["gaussians"] > metrics["radar_points"]  # the strategy grew the map
     assert metrics["events"].get("ground", 0) > 0 and metrics["events"].get("interpolated", 0) > 0
-    assert metrics["map_optimized"]["points"] == metrics["dense_points"]
+    assert 0 < metrics["map_optimized"]["points"] <= metrics["dense_points"]  # cropped to the views
     assert metrics["test_views"] > 0 and metrics["test_psnr_db"] > 14.0
     assert "radar-geometry" in metrics["priors"]["depth"]
     printed = json.loads(capsys.readouterr().out)

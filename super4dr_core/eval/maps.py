@@ -9,7 +9,7 @@ import numpy as np
 
 from super4dr_core.errors import EvaluationError
 
-__all__ = ["MapMetrics", "crop_to_views", "evaluate_map"]
+__all__ = ["MapMetrics", "crop_to_views", "evaluate_map", "evaluate_maps_in_views"]
 
 
 @dataclass
@@ -50,3 +50,18 @@ def crop_to_views(points: np.ndarray, cameras, *, max_depth_m: float = 40.0) -> 
     for cam in cameras:
         seen |= cam.in_view(pts, far=max_depth_m)[2]
     return pts[seen]
+
+
+def evaluate_maps_in_views(estimates: dict[str, np.ndarray], reference: np.ndarray, cameras, *,
+                           max_depth_m: float = 40.0, threshold_m: float = 0.3) -> dict[str, MapMetrics]:
+    """Metrics of each estimate against the reference, every cloud cropped alike to what the cameras show (a
+    point beyond the crop counts on neither side). Estimates with no point in the views are left out."""
+    ref = crop_to_views(reference, cameras, max_depth_m=max_depth_m)
+    out: dict[str, MapMetrics] = {}
+    if not len(ref):
+        return out
+    for name, pts in estimates.items():
+        est = crop_to_views(pts, cameras, max_depth_m=max_depth_m) if len(pts) else pts
+        if len(est):
+            out[name] = evaluate_map(est, ref, threshold_m=threshold_m)
+    return out

@@ -28,6 +28,7 @@ class MappingInput:
     trajectory: Trajectory | None = None
     fscore_threshold_m: float = 0.3
     source: str = ""
+    eval_depth_m: float = 40.0  # map metrics compare maps inside the views up to this depth (scene units)
 
 
 def interpolate_trajectory(traj: Trajectory, stamps_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -132,7 +133,7 @@ def load_llff(path: str | Path, *, keep_fraction: float = 0.03, noise_fraction: 
               images: str = "images_8", seed: int = 0) -> MappingInput:
     """An LLFF scene (poses_bounds.npy, COLMAP sparse/0) as a radar-like mapping problem: the SfM cloud thinned
     to `keep_fraction` with noise (`noise_fraction` of the scene extent) is the initial map, the full cloud the
-    reference; the F-score threshold is 1% of the scene extent."""
+    reference; the F-score threshold is 1% of the scene extent, the evaluated depth the scene's far bound."""
     import cv2
 
     from super4dr_core.io.colmap import read_points3d_binary
@@ -160,4 +161,4 @@ def load_llff(path: str | Path, *, keep_fraction: float = 0.03, noise_fraction: 
     rng = np.random.default_rng(seed)
     sparse = xyz[rng.random(len(xyz)) < keep_fraction]
     sparse = sparse + rng.normal(0.0, noise_fraction * extent, sparse.shape)
-    return MappingInput(sparse, kfs, xyz, None, 0.01 * extent, str(root))
+    return MappingInput(sparse, kfs, xyz, None, 0.01 * extent, str(root), float(pb[:, 16].max()))

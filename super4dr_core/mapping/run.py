@@ -23,12 +23,11 @@ __all__ = ["ablation", "evaluate", "format_ablation", "optimize_and_export"]
 log = logging.getLogger(__name__)
 
 
-def evaluate(result: OptimizedMap, inp: MappingInput, optimizer: MapOptimizer, *, max_depth_m: float = 40.0
-             ) -> dict[str, Any]:
-    """Map metrics of the raw and the optimized map against the reference (cropped to the views), rendering
-    metrics on the held-out views."""
+def evaluate(result: OptimizedMap, inp: MappingInput, optimizer: MapOptimizer) -> dict[str, Any]:
+    """Map metrics of the raw and the optimized map against the reference, all three cropped alike to what the
+    views show (inside a frustum, up to `inp.eval_depth_m`), rendering metrics on the held-out views."""
     from super4dr_core.eval.images import psnr, ssim
-    from super4dr_core.eval.maps import crop_to_views, evaluate_map
+    from super4dr_core.eval.maps import evaluate_maps_in_views
 
     out: dict[str, Any] = {"gaussians": len(result.gaussians), "sky_gaussians": int(result.sky.sum()),
                            "dense_points": len(result.dense_points), "radar_points": len(inp.points),
@@ -36,11 +35,10 @@ def evaluate(result: OptimizedMap, inp: MappingInput, optimizer: MapOptimizer, *
                            "test_views": len(result.test_indices), "priors": result.priors,
                            "events": result.events, "timings": result.timings}
     if inp.reference is not None and len(result.dense_points):
-        ref = crop_to_views(inp.reference, [k.camera for k in inp.keyframes], max_depth_m=max_depth_m)
-        if len(ref):
-            t = inp.fscore_threshold_m
-            out["map_raw"] = evaluate_map(inp.points, ref, threshold_m=t).as_dict()
-            out["map_optimized"] = evaluate_map(result.dense_points, ref, threshold_m=t).as_dict()
+        maps = evaluate_maps_in_views({"map_raw": inp.points, "map_optimized": result.dense_points}, inp.reference,
+                                      [k.camera for k in inp.keyframes], max_depth_m=inp.eval_depth_m,
+                                      threshold_m=inp.fscore_threshold_m)
+        out.update({k: v.as_dict() for k, v in maps.items()})
     if result.test_indices:
         pairs = optimizer.render_views(result, inp.keyframes, result.test_indices)
         out["test_psnr_db"] = float(np.mean([psnr(a, b) for a, b in pairs]))
