@@ -153,6 +153,35 @@ def test_neighbourhood_pruning_spares_large_gaussians_with_neighbours():
     assert not neighbourhood_prune_mask(dense, small, radii, k=4, tau_d=1.0, tau_s=1.0, tau_r=0.5).any()
 
 
+def test_short_runs_apply_the_neighbourhood_pruning():
+    # a run too short for an opacity reset (the default 1500 iterations) must still prune by Eq. 31: it used to
+    # wait for the first reset, as 3DGS's size pruning does (Vanilla3DGS still does), so there it never ran
+    from super4dr_core.config import from_dict
+    from super4dr_core.mapping.config import MapOptimizerConfig
+    from super4dr_core.mapping.optimizer import MapOptimizer
+
+    strat = MapOptimizer(from_dict(MapOptimizerConfig, {"iterations": 400, "modules": {
+        "ground_completion": False, "ga_densification": False}})).strategy()
+    assert isinstance(strat, RadarGrowth) and strat.nb_pruning
+    assert strat.nb_after < strat.refine_stop_iter < 400 < strat.reset_every
+    cam = forward_camera()
+    pts = np.vstack([np.c_[np.full(30, 10.0), np.linspace(-1, 1, 30), np.full(30, 1.5)], [[12.0, 2.0, 1.5]]])
+    gs = init_gaussians(pts, [], colors=np.full((31, 3), 0.5))
+    with torch.no_grad():
+        gs.params["scales"][-1] = np.log(3.0)  # isolated and large: Eq. 31's case
+        gs.params["opacities"][:] = 2.0
+    opts = ops.make_optimizers(gs, {k: 1e-3 for k in gs.params})
+    state = strat.initialize_state(len(gs), scene_scale=10.0)
+    step = (strat.nb_after // strat.refine_every + 1) * strat.refine_every
+    assert step <= strat.refine_stop_iter
+    out = gs.render(cam)
+    strat.step_pre_backward(out)
+    out.rgb.sum().backward()
+    report = strat.step_post_backward(gs, opts, state, step, out, _context(pts, cam))
+    assert report["pruned"] >= 1 and len(gs) >= 30
+    assert float(gs.means.detach()[:, 1].max()) < 1.5  # the isolated one (and any copy grown from it) went
+
+
 def test_sky_votes():
     cam = forward_camera()
     sky = np.zeros((48, 64), bool)

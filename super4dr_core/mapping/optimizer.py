@@ -92,7 +92,10 @@ class MapOptimizer:
             cls = RadarGrowth
             kwargs.update(ground_completion=m.ground_completion, ga_densification=m.ga_densification,
                           sky_decoupling=m.sky_decoupling, nb_pruning=m.nb_pruning,
-                          ground_stop_iter=n // 2)
+                          ground_stop_iter=n // 2,
+                          # Eq. 31 after the first reset, or from a quarter of a run too short for one (it waited
+                          # for a reset there, as 3DGS's size pruning does, and never ran)
+                          nb_after=n // 2 if n >= 2000 else n // 4)
         names = {f.name for f in fields(cls)}
         unknown = sorted(set(c.densify) - names)
         if unknown:

@@ -110,13 +110,16 @@ class Vanilla3DGS:
         ops.split(gaussians, optimizers, state, spl, generator=state["generator"])
         return {"cloned": n_dup, "split": n_split}
 
+    def _prunes_large(self, step: int) -> bool:
+        return step > self.reset_every  # gsplat: size pruning after the first opacity reset
+
     def _prune_large(self, gaussians, state, step) -> torch.Tensor:
         big = gaussians.scales().max(dim=1).values > self.prune_scale3d * state["scene_scale"]
         return big | (state["radii"] > self.prune_scale2d)
 
     def _prune(self, gaussians, optimizers, state, step, ctx) -> dict[str, int]:
         prune = gaussians.opacities() < self.prune_opa
-        if step > self.reset_every:
+        if self._prunes_large(step):
             prune |= self._prune_large(gaussians, state, step)
         n = int(prune.sum())
         if n:
@@ -149,6 +152,7 @@ class RadarGrowth(Vanilla3DGS):
     # neighbourhood-based pruning (Eq. 31)
     nb_k: int = 4
     nb_tau_d: float = 0.02  # of the scene scale (mean distance to the k nearest gaussians)
+    nb_after: int = 1000  # from this step on (the size pruning it replaces waits for an opacity reset)
     # sky completion (with sky decoupling): each view's 2D sky gets gaussians far behind the scene, in the 3D sky
     # mask from the start (rendered, never in the map); the radar map has nothing up there to grow from
     sky_completion: bool = True
@@ -275,6 +279,9 @@ class RadarGrowth(Vanilla3DGS):
                            new_gaussians(centres, colors, scales, sh_degree=gaussians.sh_degree))
             report["interpolated"] = len(centres)
         return report
+
+    def _prunes_large(self, step: int) -> bool:
+        return step > self.nb_after if self.nb_pruning else super()._prunes_large(step)
 
     def _prune_large(self, gaussians, state, step) -> torch.Tensor:
         if not self.nb_pruning:
