@@ -9,7 +9,8 @@
 --speed        iterations/s of the optimizer loop at 160x120 with 50k gaussians (numba), peak memory.
                Target: >= 4 it/s, <= 4 GB.
 --ablation     the paper's module table on the simulated street (baseline, then each module added in turn).
---convergence  a 50k-gaussian, 50-view optimization (time; target <= 10 min) and a 4x longer one (PSNR within 1 dB).
+--convergence  a 50k-gaussian, 50-view optimization (time; target <= 10 min) and a 4x longer one (PSNR within 1 dB);
+               --multipliers 1 runs the first only.
 With no selection, --quality and --speed run. Results: out/bench/mapping_*.json.
 """
 
@@ -104,20 +105,24 @@ def speed(iterations: int = 60) -> dict:
     return out
 
 
-def convergence(iterations: int) -> dict:
+def convergence(iterations: int, multipliers: tuple[int, ...] = (1, 4)) -> dict:
     inp = street_input()
     kfs = inp.keyframes[:: max(1, len(inp.keyframes) // 50)][:50]
     inp.keyframes = kfs
     inp.points = fifty_k(inp)
     out = {}
-    for mult in (1, 4):
+    for mult in multipliers:
         t0 = time.perf_counter()
         m = run(inp, {"iterations": iterations * mult, "densify": {"max_gaussians": 60_000}})
         out[f"x{mult}"] = {"seconds": time.perf_counter() - t0, "test_psnr_db": m["test_psnr_db"],
                            "gaussians": m["gaussians"]}
-    out["psnr_gap_db"] = out["x4"]["test_psnr_db"] - out["x1"]["test_psnr_db"]
-    print(f"convergence: {out['x1']['seconds'] / 60:.1f} min ({iterations} it), PSNR gap to 4x: "
-          f"{out['psnr_gap_db']:.2f} dB", flush=True)
+    if "x1" in out and "x4" in out:
+        out["psnr_gap_db"] = out["x4"]["test_psnr_db"] - out["x1"]["test_psnr_db"]
+    for k, v in out.items():
+        if k.startswith("x"):
+            print(f"convergence {k}: {v['seconds'] / 60:.1f} min, held-out PSNR {v['test_psnr_db']:.2f} dB", flush=True)
+    if "psnr_gap_db" in out:
+        print(f"convergence: PSNR gap of {iterations} iterations to 4x: {out['psnr_gap_db']:.2f} dB", flush=True)
     return out
 
 
@@ -140,13 +145,15 @@ def main() -> int:
     ap.add_argument("--speed", action="store_true")
     ap.add_argument("--convergence", action="store_true")
     ap.add_argument("--ablation", action="store_true")
+    ap.add_argument("--multipliers", default="1,4", help="--convergence: the run lengths, in --iterations")
     ap.add_argument("--out", type=Path, default=Path("out/bench"))
     args = ap.parse_args()
     if not (args.quality or args.speed or args.convergence or args.ablation):
         args.quality = args.speed = True
     args.out.mkdir(parents=True, exist_ok=True)
+    mults = tuple(int(m) for m in args.multipliers.split(","))
     for flag, fn in (("speed", lambda: speed()), ("quality", lambda: quality(args.iterations)),
-                     ("convergence", lambda: convergence(args.iterations)),
+                     ("convergence", lambda: convergence(args.iterations, mults)),
                      ("ablation", lambda: module_ablation(args.iterations, args.out))):
         if getattr(args, flag):
             result = fn()
