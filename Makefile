@@ -40,11 +40,11 @@ bench-ablation: setup  # the loss ablation (trains 7 networks, one epoch each: a
 bench-loo: setup  # the shipped training recipe, leave-one-out over the VoD bags (5 trainings: about 25 min)
 	$(ROSENV) && $(PY) bench/bench_odometry_loo.py --data $(DATA)
 
-bench-mapping-convergence: setup  # a 50-view, 50k-gaussian run and a 4x longer one (about 45 min)
+bench-mapping-convergence: setup  # a 50-view, 50k-gaussian run and a 4x longer one (about 35 min)
 	$(ROSENV) && $(PY) bench/bench_mapping.py --convergence
 
-bench-mapping-ablation: setup  # the paper's module ablation on the simulated street (7 runs, about 40 min)
-	$(ROSENV) && $(PY) bench/bench_mapping.py --ablation
+bench-mapping-ablation: setup  # the paper's module ablation on the simulated street (7 runs; 500 iterations each: 20 min)
+	$(ROSENV) && $(PY) bench/bench_mapping.py --ablation --iterations 500
 
 clean:
 	rm -rf $(VENV) out build *.egg-info
