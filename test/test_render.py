@@ -73,17 +73,16 @@ def test_alpha_extent_binning_changes_nothing_but_the_work(seed, monkeypatch):
         loss = (r.rgb ** 2).sum() + 0.1 * r.depth.sum() + r.normal.sum() + r.alpha.sum()
         return r.rgb.detach(), r.alpha.detach(), torch.autograd.grad(loss, ps)
 
-    pairs = {}
+    seen = {}
     real = rasterize.tile_extents
 
-    def counting(conics, opacities, radii):
-        ext = real(conics, opacities, radii)
-        pairs["tight"] = ext
-        return ext
+    def capture(conics, opacities, radii):
+        seen["extents"] = real(conics, opacities, radii)
+        return seen["extents"]
 
-    monkeypatch.setattr(rasterize, "tile_extents", counting)
+    monkeypatch.setattr(rasterize, "tile_extents", capture)
     tight = run()
-    ext_tight = pairs["tight"]
+    ext_tight = seen["extents"]
     monkeypatch.setattr(rasterize, "tile_extents",
                         lambda conics, opacities, radii: np.repeat(radii.numpy().astype(np.float64)[:, None], 2, 1))
     square = run()
