@@ -182,6 +182,30 @@ def test_short_runs_apply_the_neighbourhood_pruning():
     assert float(gs.means.detach()[:, 1].max()) < 1.5  # the isolated one (and any copy grown from it) went
 
 
+@pytest.mark.parametrize("scale2d_stop", [0, 10**6])
+def test_screen_radius_pruning_is_off_unless_asked(scale2d_stop):
+    # gsplat's DefaultStrategy leaves the screen-radius criterion off (refine_scale2d_stop_iter 0): a small isolated
+    # gaussian 1 m from a camera covers most of its image and survives, unless the criterion is switched on
+    strat = RadarGrowth(ground_completion=False, ga_densification=False, sky_decoupling=False, nb_after=0,
+                        refine_start_iter=0, refine_every=10, refine_stop_iter=100,
+                        refine_scale2d_stop_iter=scale2d_stop)
+    cam = forward_camera()
+    pts = np.vstack([np.c_[np.full(30, 10.0), np.linspace(-1, 1, 30), np.full(30, 1.5)], [[1.0, 0.0, 1.5]]])
+    gs = init_gaussians(pts, [], colors=np.full((31, 3), 0.5))
+    with torch.no_grad():
+        gs.params["scales"][-1] = np.log(0.3)  # below prune_scale3d x scene scale (1.0): not large in 3D
+        gs.params["opacities"][:] = 2.0
+    opts = ops.make_optimizers(gs, {k: 1e-3 for k in gs.params})
+    state = strat.initialize_state(len(gs), scene_scale=10.0)
+    out = gs.render(cam)
+    assert float(out.radii[-1]) / cam.width > strat.prune_scale2d
+    strat.step_pre_backward(out)
+    out.rgb.sum().backward()
+    strat.step_post_backward(gs, opts, state, 10, out, _context(pts, cam))
+    near_kept = bool((gs.means.detach()[:, 0] < 5.0).any())
+    assert near_kept == (scale2d_stop == 0)
+
+
 def test_sky_votes():
     cam = forward_camera()
     sky = np.zeros((48, 64), bool)

@@ -45,6 +45,9 @@ class Vanilla3DGS:
     grow_scale3d: float = 0.01  # of the scene scale: smaller gaussians are cloned, larger split
     prune_scale3d: float = 0.1  # of the scene scale
     prune_scale2d: float = 0.15  # of the image size (screen radius)
+    # the screen-radius criterion of the size pruning (3DGS's max_screen_size) applies before this step; 0, gsplat's
+    # default, leaves it off: near the cameras every gaussian has a large screen radius at some view
+    refine_scale2d_stop_iter: int = 0
     refine_start_iter: int = 100
     refine_stop_iter: int = 1500
     refine_every: int = 100
@@ -115,7 +118,11 @@ class Vanilla3DGS:
 
     def _prune_large(self, gaussians, state, step) -> torch.Tensor:
         big = gaussians.scales().max(dim=1).values > self.prune_scale3d * state["scene_scale"]
-        return big | (state["radii"] > self.prune_scale2d)
+        return big | (state["radii"] > self._tau_r(step))
+
+    def _tau_r(self, step: int) -> float:
+        """The screen-radius prune threshold at `step` (infinite once the 2D criterion is off)."""
+        return self.prune_scale2d if step < self.refine_scale2d_stop_iter else float("inf")
 
     def _prune(self, gaussians, optimizers, state, step, ctx) -> dict[str, int]:
         prune = gaussians.opacities() < self.prune_opa
@@ -292,7 +299,7 @@ class RadarGrowth(Vanilla3DGS):
             s = state["scene_scale"]
             big = neighbourhood_prune_mask(gaussians.means, gaussians.scales().max(dim=1).values, state["radii"],
                                            k=self.nb_k, tau_d=self.nb_tau_d * s, tau_s=self.prune_scale3d * s,
-                                           tau_r=self.prune_scale2d)
+                                           tau_r=self._tau_r(step))
         # far sky gaussians are large by design (and never in the map): only the opacity prunes them
         return big & ~self.sky_mask(state) if self.sky_decoupling and self.sky_completion else big
 
