@@ -40,8 +40,8 @@ bench-ablation: setup  # the loss ablation (trains 7 networks, one epoch each: a
 bench-loo: setup  # the shipped training recipe, leave-one-out over the VoD bags (5 trainings: about 25 min)
 	$(ROSENV) && $(PY) bench/bench_odometry_loo.py --data $(DATA)
 
-bench-mapping-convergence: setup  # a 50-view, 50k-gaussian run and a 4x longer one (42 min before the 1.4x speed-up)
-	$(ROSENV) && $(PY) bench/bench_mapping.py --convergence
+bench-mapping-convergence: setup  # a 50-view, 50k-gaussian run of the default 1500 iterations and a 4x longer one (39 min)
+	$(ROSENV) && $(PY) bench/bench_mapping.py --convergence --iterations 1500
 
 bench-mapping-ablation: setup  # the paper's module ablation on the simulated street (7 runs; 500 iterations each: 20 min)
 	$(ROSENV) && $(PY) bench/bench_mapping.py --ablation --iterations 500

@@ -10,7 +10,7 @@
                Target: >= 4 it/s, <= 4 GB.
 --ablation     the paper's module table on the simulated street (baseline, then each module added in turn).
 --convergence  a 50k-gaussian, 50-view optimization (time; target <= 10 min) and a 4x longer one (PSNR within 1 dB);
-               --multipliers 1 runs the first only.
+               --multipliers 1 runs the first only (make bench-mapping-convergence: --iterations 1500, the default).
 With no selection, --quality and --speed run. Results: out/bench/mapping_*.json.
 """
 
