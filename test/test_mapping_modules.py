@@ -153,6 +153,25 @@ def test_neighbourhood_pruning_spares_large_gaussians_with_neighbours():
     assert not neighbourhood_prune_mask(dense, small, radii, k=4, tau_d=1.0, tau_s=1.0, tau_r=0.5).any()
 
 
+def _line_and_one_gaussian(strat, where, scale: float, step: int, min_radius: float = 0.0):
+    """30 opaque gaussians on a line 10 m ahead of `forward_camera()` and one more at `where` with `scale`, through
+    `strat`'s hooks at `step` (scene scale 10). The extra one's screen radius must exceed `min_radius` (of the
+    width). Returns (gaussians, report)."""
+    cam = forward_camera()
+    pts = np.vstack([np.c_[np.full(30, 10.0), np.linspace(-1, 1, 30), np.full(30, 1.5)], [where]])
+    gs = init_gaussians(pts, [], colors=np.full((31, 3), 0.5))
+    with torch.no_grad():
+        gs.params["scales"][-1] = np.log(scale)
+        gs.params["opacities"][:] = 2.0
+    opts = ops.make_optimizers(gs, {k: 1e-3 for k in gs.params})
+    state = strat.initialize_state(len(gs), scene_scale=10.0)
+    out = gs.render(cam)
+    assert float(out.radii[-1]) / cam.width > min_radius
+    strat.step_pre_backward(out)
+    out.rgb.sum().backward()
+    return gs, strat.step_post_backward(gs, opts, state, step, out, _context(pts, cam))
+
+
 def test_short_runs_apply_the_neighbourhood_pruning():
     # a run too short for an opacity reset (the default 1500 iterations) must still prune by Eq. 31: it used to
     # wait for the first reset, as 3DGS's size pruning does (Vanilla3DGS still does), so there it never ran
@@ -164,20 +183,9 @@ def test_short_runs_apply_the_neighbourhood_pruning():
         "ground_completion": False, "ga_densification": False}})).strategy()
     assert isinstance(strat, RadarGrowth) and strat.nb_pruning
     assert strat.nb_after < strat.refine_stop_iter < 400 < strat.reset_every
-    cam = forward_camera()
-    pts = np.vstack([np.c_[np.full(30, 10.0), np.linspace(-1, 1, 30), np.full(30, 1.5)], [[12.0, 2.0, 1.5]]])
-    gs = init_gaussians(pts, [], colors=np.full((31, 3), 0.5))
-    with torch.no_grad():
-        gs.params["scales"][-1] = np.log(3.0)  # isolated and large: Eq. 31's case
-        gs.params["opacities"][:] = 2.0
-    opts = ops.make_optimizers(gs, {k: 1e-3 for k in gs.params})
-    state = strat.initialize_state(len(gs), scene_scale=10.0)
     step = (strat.nb_after // strat.refine_every + 1) * strat.refine_every
     assert step <= strat.refine_stop_iter
-    out = gs.render(cam)
-    strat.step_pre_backward(out)
-    out.rgb.sum().backward()
-    report = strat.step_post_backward(gs, opts, state, step, out, _context(pts, cam))
+    gs, report = _line_and_one_gaussian(strat, [12.0, 2.0, 1.5], 3.0, step)  # isolated and large: Eq. 31's case
     assert report["pruned"] >= 1 and len(gs) >= 30
     assert float(gs.means.detach()[:, 1].max()) < 1.5  # the isolated one (and any copy grown from it) went
 
@@ -189,19 +197,8 @@ def test_screen_radius_pruning_is_off_unless_asked(scale2d_stop):
     strat = RadarGrowth(ground_completion=False, ga_densification=False, sky_decoupling=False, nb_after=0,
                         refine_start_iter=0, refine_every=10, refine_stop_iter=100,
                         refine_scale2d_stop_iter=scale2d_stop)
-    cam = forward_camera()
-    pts = np.vstack([np.c_[np.full(30, 10.0), np.linspace(-1, 1, 30), np.full(30, 1.5)], [[1.0, 0.0, 1.5]]])
-    gs = init_gaussians(pts, [], colors=np.full((31, 3), 0.5))
-    with torch.no_grad():
-        gs.params["scales"][-1] = np.log(0.3)  # below prune_scale3d x scene scale (1.0): not large in 3D
-        gs.params["opacities"][:] = 2.0
-    opts = ops.make_optimizers(gs, {k: 1e-3 for k in gs.params})
-    state = strat.initialize_state(len(gs), scene_scale=10.0)
-    out = gs.render(cam)
-    assert float(out.radii[-1]) / cam.width > strat.prune_scale2d
-    strat.step_pre_backward(out)
-    out.rgb.sum().backward()
-    strat.step_post_backward(gs, opts, state, 10, out, _context(pts, cam))
+    # scale 0.3: below prune_scale3d x scene scale (1.0), not large in 3D
+    gs, _ = _line_and_one_gaussian(strat, [1.0, 0.0, 1.5], 0.3, 10, min_radius=strat.prune_scale2d)
     near_kept = bool((gs.means.detach()[:, 0] < 5.0).any())
     assert near_kept == (scale2d_stop == 0)
 
