@@ -157,7 +157,7 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO if not args.quiet else logging.WARNING, format="%(message)s")
     config = _config_with(MapOptimizerConfig, args.config, {
         "iterations": args.iterations, "backend": args.backend, "strategy": args.strategy, "width": args.width,
-        "seed": args.seed, "threads": args.threads})
+        "seed": args.seed, "threads": args.threads, "eval_every": args.eval_every})
     inp = load_mapping_input(args.bag, poses=args.poses, every=args.every, max_keyframes=args.max_keyframes,
                              progress=not args.quiet)
 
@@ -273,6 +273,8 @@ def build_parser() -> argparse.ArgumentParser:
     op.add_argument("--max-keyframes", dest="max_keyframes", type=int, default=0, help="at most this many (0: all)")
     op.add_argument("--seed", type=int, default=None)
     op.add_argument("--threads", type=int, default=None)
+    op.add_argument("--eval-every", dest="eval_every", type=int, default=None,
+                    help="held-out PSNR every n iterations (logged, and in metrics.json's evaluations)")
     op.add_argument("--ablation", action="store_true", help="the module-by-module table (7 runs) instead of one run")
     op.add_argument("--quiet", action="store_true", help="no progress bar")
     op.set_defaults(func=_cmd_optimize)

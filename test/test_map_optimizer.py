@@ -40,7 +40,7 @@ def test_recording_gives_posed_keyframes_and_a_radar_map(small_input):
 def test_optimize_cli_writes_the_dense_map_and_improves_the_images(small_recording, tmp_path, capsys):
     out = tmp_path / "opt"
     rc = main(["optimize", "--bag", str(small_recording), "--out", str(out), "--iterations", "120",
-               "--poses", "ground_truth", "--quiet"])
+               "--poses", "ground_truth", "--eval-every", "60", "--quiet"])
     assert rc == 0
     for name in ("gaussians.ply", "dense_map.ply", "radar_map.ply", "metrics.json", "config.yaml"):
         assert (out / name).exists(), name
@@ -51,6 +51,9 @@ def test_optimize_cli_writes_the_dense_map_and_improves_the_images(small_recordi
     assert 0 < metrics["map_optimized"]["points"] <= metrics["dense_points"]  # cropped to the views
     assert metrics["test_views"] > 0 and metrics["test_psnr_db"] > 14.0
     assert "radar-geometry" in metrics["priors"]["depth"]
+    # held-out PSNR along the run; the last one is the final map's, as the evaluation after the run measures it
+    assert [e["iteration"] for e in metrics["evaluations"]] == [60, 120]
+    assert metrics["evaluations"][-1]["test_psnr_db"] == pytest.approx(metrics["test_psnr_db"], abs=0.01)
     printed = json.loads(capsys.readouterr().out)
     assert printed["gaussians"] == metrics["gaussians"]
 

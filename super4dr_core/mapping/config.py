@@ -61,6 +61,7 @@ class MapOptimizerConfig:
     sh_degree: int = 0
     seed: int = 0
     holdout_every: int = 8  # every n-th keyframe is held out for rendering metrics (0: none)
+    eval_every: int = 0  # held-out PSNR every n iterations, into OptimizedMap.evaluations (gsplat: eval_steps)
     up: tuple[float, float, float] = (0.0, 0.0, 1.0)  # world up (REP 103: z)
     scene_scale_m: float = 0.0  # 0: the median depth of the map points in the views
     lr_means: float = 1.6e-4  # x scene scale, decays to 1% over the run (3DGS)
@@ -84,8 +85,8 @@ class MapOptimizerConfig:
             raise ConfigError(f"backend must be numba, torch or gsplat, got '{self.backend}'")
         if self.background not in ("learned", "black", "white"):
             raise ConfigError(f"background must be learned, black or white, got '{self.background}'")
-        if self.iterations < 1 or self.width < 16 or not 0 <= self.sh_degree <= 3:
-            raise ConfigError("iterations >= 1, width >= 16, 0 <= sh_degree <= 3")
+        if self.iterations < 1 or self.width < 16 or not 0 <= self.sh_degree <= 3 or self.eval_every < 0:
+            raise ConfigError("iterations >= 1, width >= 16, 0 <= sh_degree <= 3, eval_every >= 0")
 
     def active_modules(self) -> ModulesConfig:
         if self.strategy == "vanilla":

@@ -51,6 +51,7 @@ class OptimizedMap:
     cancelled: bool = False
     background: np.ndarray | None = None  # (C,) the colour behind the gaussians
     events: dict[str, int] = field(default_factory=dict)  # what the strategy did: cloned, split, pruned, ground...
+    evaluations: list[dict[str, float]] = field(default_factory=list)  # held-out PSNR every `eval_every` steps
 
 
 def scene_scale(points: np.ndarray, keyframes: list[Keyframe]) -> float:
@@ -154,6 +155,7 @@ class MapOptimizer:
         targets = [torch.from_numpy(kf.image) for kf in kfs]
         order: list[int] = []
         history: list[dict[str, float]] = []
+        evaluations: list[dict[str, float]] = []
         events: dict[str, int] = {}
         t_loop = time.perf_counter()
         t_last, it_last = t_loop, 0
@@ -194,6 +196,10 @@ class MapOptimizer:
             opts["means"].param_groups[0]["lr"] *= decay
             for k, v in strategy.step_post_backward(gs, opts, state, step, out, ctx).items():
                 events[k] = events.get(k, 0) + v
+            if c.eval_every and test and step % c.eval_every == 0:
+                evaluations.append({"iteration": step, "test_psnr_db": self._heldout_psnr(gs, kfs, targets, test,
+                                                                                          background)})
+                log.info("iteration %d: held-out PSNR %.2f dB", step, evaluations[-1]["test_psnr_db"])
             if step % progress_every == 0 or step == c.iterations:
                 now = time.perf_counter()
                 p = Progress(step, c.iterations, float(loss.detach()), _psnr(out.rgb.detach().clamp(0, 1), targets[i]),
@@ -213,7 +219,15 @@ class MapOptimizer:
                             priors.describe(), {"setup_s": t_loop - t_start, "optimize_s": t_end - t_loop,
                                                 "iterations": float(step), "its_per_s": step / max(t_end - t_loop,
                                                                                                    1e-9)},
-                            history, cancelled, background.detach().numpy().copy(), events)
+                            history, cancelled, background.detach().numpy().copy(), events, evaluations)
+
+    def _heldout_psnr(self, gs: Gaussians, kfs: list[Keyframe], targets: list[torch.Tensor], test: list[int],
+                      background: torch.Tensor) -> float:
+        """The mean PSNR of the held-out views as the gaussians render them now."""
+        with torch.no_grad():
+            return float(np.mean([_psnr(gs.render(kfs[i].camera, backend=self.config.backend,
+                                                  background=background.detach()).rgb.clamp(0, 1), targets[i])
+                                  for i in test]))
 
     def _multiview(self, gs: Gaussians, kfs, targets, train: list[int], slot: int, rng, sh_deg: int,
                    background: torch.Tensor) -> torch.Tensor | None:

@@ -43,6 +43,8 @@ def evaluate(result: OptimizedMap, inp: MappingInput, optimizer: MapOptimizer) -
         pairs = optimizer.render_views(result, inp.keyframes, result.test_indices)
         out["test_psnr_db"] = float(np.mean([psnr(a, b) for a, b in pairs]))
         out["test_ssim"] = float(np.mean([ssim(a, b) for a, b in pairs]))
+    if result.evaluations:
+        out["evaluations"] = result.evaluations
     train = optimizer.render_views(result, inp.keyframes, result.train_indices[:: max(1, len(result.train_indices)
                                                                                         // 10)])
     out["train_psnr_db"] = float(np.mean([psnr(a, b) for a, b in train]))
