@@ -11,6 +11,8 @@
 --ablation     the paper's module table on the simulated street (baseline, then each module added in turn).
 --convergence  a 50k-gaussian, 50-view optimization (time; target <= 10 min) and a 4x longer one (PSNR within 1 dB);
                --multipliers 1 runs the first only (make bench-mapping-convergence: --iterations 1500, the default).
+               Held-out PSNR every --eval-every iterations: the gap is given to the long run's end and to its best
+               point.
 With no selection, --quality and --speed run. Results: out/bench/mapping_*.json.
 """
 
@@ -105,7 +107,7 @@ def speed(iterations: int = 60) -> dict:
     return out
 
 
-def convergence(iterations: int, multipliers: tuple[int, ...] = (1, 4)) -> dict:
+def convergence(iterations: int, multipliers: tuple[int, ...] = (1, 4), eval_every: int = 250) -> dict:
     inp = street_input()
     kfs = inp.keyframes[:: max(1, len(inp.keyframes) // 50)][:50]
     inp.keyframes = kfs
@@ -113,16 +115,24 @@ def convergence(iterations: int, multipliers: tuple[int, ...] = (1, 4)) -> dict:
     out = {}
     for mult in multipliers:
         t0 = time.perf_counter()
-        m = run(inp, {"iterations": iterations * mult, "densify": {"max_gaussians": 60_000}})
+        m = run(inp, {"iterations": iterations * mult, "densify": {"max_gaussians": 60_000}, "eval_every": eval_every})
+        curve = m.get("evaluations", [])
         out[f"x{mult}"] = {"seconds": time.perf_counter() - t0, "test_psnr_db": m["test_psnr_db"],
-                           "gaussians": m["gaussians"]}
+                           "train_psnr_db": m["train_psnr_db"], "gaussians": m["gaussians"], "curve": curve,
+                           "best_test_psnr_db": max([e["test_psnr_db"] for e in curve], default=m["test_psnr_db"])}
     if "x1" in out and "x4" in out:
         out["psnr_gap_db"] = out["x4"]["test_psnr_db"] - out["x1"]["test_psnr_db"]
+        # the long run's held-out PSNR is not monotonic (opacity reset, view-by-view updates): its best point too
+        out["psnr_gap_to_best_db"] = out["x4"]["best_test_psnr_db"] - out["x1"]["test_psnr_db"]
     for k, v in out.items():
         if k.startswith("x"):
-            print(f"convergence {k}: {v['seconds'] / 60:.1f} min, held-out PSNR {v['test_psnr_db']:.2f} dB", flush=True)
+            pts = " ".join(f"{e['iteration']}:{e['test_psnr_db']:.2f}" for e in v["curve"])
+            print(f"convergence {k}: {v['seconds'] / 60:.1f} min, held-out PSNR {v['test_psnr_db']:.2f} dB (best along "
+                  f"the run {v['best_test_psnr_db']:.2f}), training views {v['train_psnr_db']:.2f} dB; curve {pts}",
+                  flush=True)
     if "psnr_gap_db" in out:
-        print(f"convergence: PSNR gap of {iterations} iterations to 4x: {out['psnr_gap_db']:.2f} dB", flush=True)
+        print(f"convergence: PSNR gap of {iterations} iterations to 4x: {out['psnr_gap_db']:.2f} dB at its end, "
+              f"{out['psnr_gap_to_best_db']:.2f} dB to its best point (target: within 1 dB)", flush=True)
     return out
 
 
@@ -146,6 +156,8 @@ def main() -> int:
     ap.add_argument("--convergence", action="store_true")
     ap.add_argument("--ablation", action="store_true")
     ap.add_argument("--multipliers", default="1,4", help="--convergence: the run lengths, in --iterations")
+    ap.add_argument("--eval-every", dest="eval_every", type=int, default=250,
+                    help="--convergence: held-out PSNR every n iterations of each run")
     ap.add_argument("--out", type=Path, default=Path("out/bench"))
     args = ap.parse_args()
     if not (args.quality or args.speed or args.convergence or args.ablation):
@@ -153,7 +165,7 @@ def main() -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     mults = tuple(int(m) for m in args.multipliers.split(","))
     for flag, fn in (("speed", lambda: speed()), ("quality", lambda: quality(args.iterations)),
-                     ("convergence", lambda: convergence(args.iterations, mults)),
+                     ("convergence", lambda: convergence(args.iterations, mults, args.eval_every)),
                      ("ablation", lambda: module_ablation(args.iterations, args.out))):
         if getattr(args, flag):
             result = fn()
