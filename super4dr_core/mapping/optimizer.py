@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, fields
@@ -13,6 +12,7 @@ import numpy as np
 import torch
 
 from super4dr_core.errors import Super4DRError
+from super4dr_core.eval.images import psnr
 from super4dr_core.mapping.config import MapOptimizerConfig
 from super4dr_core.mapping.gaussians import Gaussians, Keyframe, init_gaussians
 from super4dr_core.mapping.losses import depth_loss, normal_loss, photometric_loss
@@ -62,11 +62,6 @@ def scene_scale(points: np.ndarray, keyframes: list[Keyframe]) -> float:
         depths.append(z[ok])
     d = np.concatenate(depths) if depths else np.zeros(0)
     return float(np.median(d)) if len(d) else 1.0
-
-
-def _psnr(a: torch.Tensor, b: torch.Tensor) -> float:
-    mse = float(((a - b) ** 2).mean())
-    return 10.0 * math.log10(1.0 / max(mse, 1e-12))
 
 
 class MapOptimizer:
@@ -197,13 +192,13 @@ class MapOptimizer:
             for k, v in strategy.step_post_backward(gs, opts, state, step, out, ctx).items():
                 events[k] = events.get(k, 0) + v
             if c.eval_every and test and step % c.eval_every == 0:
-                evaluations.append({"iteration": step, "test_psnr_db": self._heldout_psnr(gs, kfs, targets, test,
-                                                                                          background)})
+                evaluations.append({"iteration": step, "test_psnr_db": self._heldout_psnr(gs, kfs, test, background)})
                 log.info("iteration %d: held-out PSNR %.2f dB", step, evaluations[-1]["test_psnr_db"])
             if step % progress_every == 0 or step == c.iterations:
                 now = time.perf_counter()
-                p = Progress(step, c.iterations, float(loss.detach()), _psnr(out.rgb.detach().clamp(0, 1), targets[i]),
-                             len(gs), (step - it_last) / max(now - t_last, 1e-9))
+                p = Progress(step, c.iterations, float(loss.detach()),
+                             psnr(out.rgb.detach().clamp(0, 1).numpy(), kf.image), len(gs),
+                             (step - it_last) / max(now - t_last, 1e-9))
                 t_last, it_last = now, step
                 history.append({"iteration": step, "loss": p.loss, "psnr": p.psnr, "gaussians": p.gaussians})
                 if progress is not None:
@@ -221,12 +216,11 @@ class MapOptimizer:
                                                                                                    1e-9)},
                             history, cancelled, background.detach().numpy().copy(), events, evaluations)
 
-    def _heldout_psnr(self, gs: Gaussians, kfs: list[Keyframe], targets: list[torch.Tensor], test: list[int],
-                      background: torch.Tensor) -> float:
+    def _heldout_psnr(self, gs: Gaussians, kfs: list[Keyframe], test: list[int], background: torch.Tensor) -> float:
         """The mean PSNR of the held-out views as the gaussians render them now."""
         with torch.no_grad():
-            return float(np.mean([_psnr(gs.render(kfs[i].camera, backend=self.config.backend,
-                                                  background=background.detach()).rgb.clamp(0, 1), targets[i])
+            return float(np.mean([psnr(gs.render(kfs[i].camera, backend=self.config.backend,
+                                                 background=background.detach()).rgb.clamp(0, 1).numpy(), kfs[i].image)
                                   for i in test]))
 
     def _multiview(self, gs: Gaussians, kfs, targets, train: list[int], slot: int, rng, sh_deg: int,
