@@ -9,7 +9,7 @@ PROJECT_SOURCES := $(shell find super4dr_core super4dr_ros msg_adapters -name '*
 	$(wildcard config/* launch/* scripts/* resource/*) setup.py setup.cfg package.xml
 DATA ?= ../shared/data/vod_radar_xyz
 
-.PHONY: setup demo test bench bench-ablation bench-loo bench-mapping-convergence bench-mapping-ablation clean
+.PHONY: setup demo test bench bench-ablation bench-loo bench-mapping-convergence bench-mapping-ablation bench-mapping-fern clean
 setup: $(VENV)/.project-stamp
 
 $(VENV)/.deps-stamp: requirements.txt
@@ -45,6 +45,10 @@ bench-mapping-convergence: setup  # a 50-view, 50k-gaussian run of the default 1
 
 bench-mapping-ablation: setup  # the paper's module ablation on the simulated street (7 runs; 500 iterations each: 20 min)
 	$(ROSENV) && $(PY) bench/bench_mapping.py --ablation --iterations 500
+
+bench-mapping-fern: setup  # LLFF fern: the map from a reference initialization (the ceiling) and the module ablation (40 min)
+	$(ROSENV) && $(PY) bench/bench_mapping.py --ceiling --iterations 1000 \
+		&& $(PY) bench/bench_mapping.py --ablation --scene fern --iterations 1000
 
 clean:
 	rm -rf $(VENV) out build *.egg-info

@@ -8,7 +8,10 @@
                Targets: F-score >= 1.5x, Chamfer <= 0.75x, held-out PSNR >= +2 dB.
 --speed        iterations/s of the optimizer loop at 160x120 with 50k gaussians (numba), peak memory.
                Target: >= 4 it/s, <= 4 GB.
---ablation     the paper's module table on the simulated street (baseline, then each module added in turn).
+--ablation     the paper's module table (baseline, then each module added in turn) on --scene street (default) or
+               fern.
+--ceiling      fern initialized from its reference (the full SfM cloud): the F-score, Chamfer and PSNR a map reaches
+               from a perfect initialization, as ratios to Vanilla3DGS from the thinned map (what the targets compare).
 --convergence  a 50k-gaussian, 50-view optimization (time; target <= 10 min) and a 4x longer one (PSNR within 1 dB);
                --multipliers 1 runs the first only (make bench-mapping-convergence: --iterations 1500, the default).
                Held-out PSNR every --eval-every iterations: the gap is given to the long run's end and to its best
@@ -57,10 +60,13 @@ def run(inp, overrides: dict) -> dict:
     return m
 
 
+# each scene's input and the options it needs (fern's up is -y: LLFF's camera convention)
+SCENES = {"street": (street_input, {}), "fern": (lambda: load_llff(FERN), {"up": [0.0, -1.0, 0.0]})}
+
+
 def quality(iterations: int) -> dict:
-    scenes = {"street": (street_input, {}), "fern": (lambda: load_llff(FERN), {"up": [0.0, -1.0, 0.0]})}
     out = {}
-    for name, (load, extra) in scenes.items():
+    for name, (load, extra) in SCENES.items():
         if name == "fern" and not FERN.exists():
             print("fern: skipped (../shared/data/llff_fern absent)")
             continue
@@ -136,14 +142,34 @@ def convergence(iterations: int, multipliers: tuple[int, ...] = (1, 4), eval_eve
     return out
 
 
-def module_ablation(iterations: int, out: Path) -> list:
+def ceiling(iterations: int) -> dict:
+    """Fern with the reference itself (the full SfM cloud, no noise) as the initial map: the map metrics a
+    gaussian-centre map reaches from a perfect initialization, against the thinned map's Vanilla3DGS."""
+    load, extra = SCENES["fern"]
+    inp = load()
+    out = {"vanilla_thinned": run(inp, {"iterations": iterations, "strategy": "vanilla", **extra})}
+    inp.points = inp.reference.copy()
+    for s in ("vanilla", "radar"):
+        out[f"{s}_reference_init"] = run(inp, {"iterations": iterations, "strategy": s, **extra})
+    base = out["vanilla_thinned"]["map_optimized"]
+    for k, m in out.items():
+        mo = m["map_optimized"]
+        print(f"ceiling {k}: F {mo['fscore']:.3f} (precision {mo['precision']:.3f}, recall {mo['recall']:.3f}) "
+              f"Chamfer {mo['chamfer_m']:.3f} PSNR {m['test_psnr_db']:.2f}; vs vanilla_thinned F "
+              f"x{mo['fscore'] / base['fscore']:.2f} Chamfer x{mo['chamfer_m'] / base['chamfer_m']:.2f} "
+              f"PSNR {m['test_psnr_db'] - out['vanilla_thinned']['test_psnr_db']:+.2f} dB", flush=True)
+    return out
+
+
+def module_ablation(iterations: int, out: Path, scene: str = "street") -> list:
     from super4dr_core.mapping.run import ablation, format_ablation
 
-    inp = street_input()
-    rows = ablation(inp, from_dict(MapOptimizerConfig, {"iterations": iterations}), out / "mapping_ablation")
+    load, extra = SCENES[scene]
+    inp = load()
+    name = "mapping_ablation" if scene == "street" else f"mapping_ablation_{scene}"
+    rows = ablation(inp, from_dict(MapOptimizerConfig, {"iterations": iterations, **extra}), out / name)
     table = format_ablation(rows)
-    (out / "mapping_ablation.md").write_text(f"# Module ablation, simulated street, {iterations} iterations\n\n"
-                                             f"{table}\n")
+    (out / f"{name}.md").write_text(f"# Module ablation, {scene}, {iterations} iterations\n\n{table}\n")
     print(table, flush=True)
     return rows
 
@@ -155,21 +181,27 @@ def main() -> int:
     ap.add_argument("--speed", action="store_true")
     ap.add_argument("--convergence", action="store_true")
     ap.add_argument("--ablation", action="store_true")
+    ap.add_argument("--ceiling", action="store_true")
+    ap.add_argument("--scene", choices=sorted(SCENES), default="street", help="--ablation: the scene")
     ap.add_argument("--multipliers", default="1,4", help="--convergence: the run lengths, in --iterations")
     ap.add_argument("--eval-every", dest="eval_every", type=int, default=250,
                     help="--convergence: held-out PSNR every n iterations of each run")
     ap.add_argument("--out", type=Path, default=Path("out/bench"))
     args = ap.parse_args()
-    if not (args.quality or args.speed or args.convergence or args.ablation):
+    if (args.ceiling or args.scene == "fern") and not FERN.exists():
+        ap.error("--ceiling and --scene fern need ../shared/data/llff_fern")
+    if not (args.quality or args.speed or args.convergence or args.ablation or args.ceiling):
         args.quality = args.speed = True
     args.out.mkdir(parents=True, exist_ok=True)
     mults = tuple(int(m) for m in args.multipliers.split(","))
     for flag, fn in (("speed", lambda: speed()), ("quality", lambda: quality(args.iterations)),
                      ("convergence", lambda: convergence(args.iterations, mults, args.eval_every)),
-                     ("ablation", lambda: module_ablation(args.iterations, args.out))):
+                     ("ablation", lambda: module_ablation(args.iterations, args.out, args.scene)),
+                     ("ceiling", lambda: ceiling(args.iterations))):
         if getattr(args, flag):
             result = fn()
-            (args.out / f"mapping_{flag}.json").write_text(json.dumps(result, indent=2))
+            name = f"{flag}_{args.scene}" if flag == "ablation" and args.scene != "street" else flag
+            (args.out / f"mapping_{name}.json").write_text(json.dumps(result, indent=2))
     return 0
 
 
