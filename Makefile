@@ -46,7 +46,7 @@ bench-mapping-convergence: setup  # a 50-view, 50k-gaussian run of the default 1
 bench-mapping-ablation: setup  # the paper's module ablation on the simulated street (7 runs; 500 iterations each: 20 min)
 	$(ROSENV) && $(PY) bench/bench_mapping.py --ablation --iterations 500
 
-bench-mapping-fern: setup  # LLFF fern: the map from a reference initialization (the ceiling) and the module ablation (40 min)
+bench-mapping-fern: setup  # LLFF fern: the map from a reference initialization (the ceiling) and the module ablation (32 min)
 	$(ROSENV) && $(PY) bench/bench_mapping.py --ceiling --iterations 1000 \
 		&& $(PY) bench/bench_mapping.py --ablation --scene fern --iterations 1000
 
