@@ -60,6 +60,14 @@ def run(inp, overrides: dict) -> dict:
     return m
 
 
+def versus(m: dict, base: dict) -> dict:
+    """What the targets compare: the F-score and Chamfer ratios and the held-out PSNR gain of `m` over `base`."""
+    a, b = m["map_optimized"], base["map_optimized"]
+    return {"fscore_ratio": a["fscore"] / max(b["fscore"], 1e-9),
+            "chamfer_ratio": a["chamfer_m"] / max(b["chamfer_m"], 1e-9),
+            "psnr_gain_db": m["test_psnr_db"] - base["test_psnr_db"]}
+
+
 # each scene's input and the options it needs (fern's up is -y: LLFF's camera convention)
 SCENES = {"street": (street_input, {}), "fern": (lambda: load_llff(FERN), {"up": [0.0, -1.0, 0.0]})}
 
@@ -74,12 +82,7 @@ def quality(iterations: int) -> dict:
         print(f"{name}: {len(inp.points)} map points, {len(inp.keyframes)} keyframes", flush=True)
         rows = {s: run(inp, {"iterations": iterations, "strategy": s, **extra}) for s in ("vanilla", "radar")}
         v, r = rows["vanilla"], rows["radar"]
-        out[name] = {
-            "vanilla": v, "radar": r, "raw": v.get("map_raw"),
-            "fscore_ratio": r["map_optimized"]["fscore"] / max(v["map_optimized"]["fscore"], 1e-9),
-            "chamfer_ratio": r["map_optimized"]["chamfer_m"] / max(v["map_optimized"]["chamfer_m"], 1e-9),
-            "psnr_gain_db": r["test_psnr_db"] - v["test_psnr_db"],
-        }
+        out[name] = {"vanilla": v, "radar": r, "raw": v.get("map_raw"), **versus(r, v)}
         print(f"{name}: F-score x{out[name]['fscore_ratio']:.2f} (>= 1.5), Chamfer x{out[name]['chamfer_ratio']:.2f} "
               f"(<= 0.75), PSNR {out[name]['psnr_gain_db']:+.2f} dB (>= +2)", flush=True)
     return out
@@ -151,13 +154,12 @@ def ceiling(iterations: int) -> dict:
     inp.points = inp.reference.copy()
     for s in ("vanilla", "radar"):
         out[f"{s}_reference_init"] = run(inp, {"iterations": iterations, "strategy": s, **extra})
-    base = out["vanilla_thinned"]["map_optimized"]
     for k, m in out.items():
-        mo = m["map_optimized"]
+        mo, vs = m["map_optimized"], versus(m, out["vanilla_thinned"])
         print(f"ceiling {k}: F {mo['fscore']:.3f} (precision {mo['precision']:.3f}, recall {mo['recall']:.3f}) "
               f"Chamfer {mo['chamfer_m']:.3f} PSNR {m['test_psnr_db']:.2f}; vs vanilla_thinned F "
-              f"x{mo['fscore'] / base['fscore']:.2f} Chamfer x{mo['chamfer_m'] / base['chamfer_m']:.2f} "
-              f"PSNR {m['test_psnr_db'] - out['vanilla_thinned']['test_psnr_db']:+.2f} dB", flush=True)
+              f"x{vs['fscore_ratio']:.2f} Chamfer x{vs['chamfer_ratio']:.2f} PSNR {vs['psnr_gain_db']:+.2f} dB",
+              flush=True)
     return out
 
 
