@@ -71,9 +71,10 @@ def _wait_optimized(probe, maps: list, status: list, timeout_s: float) -> dict[s
             last = {kv.key: kv.value for kv in status.pop(0).status[0].values}
         if last.get("state") == "failed":
             break
-        if last.get("iterations", "0").isdigit() and int(last["iterations"]) > 0:
+        total = last.get("iterations", "0")
+        if total.isdigit() and int(total) > 0:
             if bar is None:
-                bar = tqdm(total=int(last["iterations"]), desc="optimize (map_optimizer_node)", unit="it")
+                bar = tqdm(total=int(total), desc="optimize (map_optimizer_node)", unit="it")
             bar.n = int(last.get("iteration", "0"))
             bar.set_postfix(loss=last.get("loss"), psnr=last.get("psnr_db"), gaussians=last.get("gaussians"))
             bar.refresh()
