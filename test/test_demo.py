@@ -39,3 +39,32 @@ def test_demo_simulates_replays_and_reports(tmp_path):
     r = run(cmd, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "reused from" in r.stdout
+
+
+class _Probe:
+    """A probe whose spins deliver the given status messages, one per spin, then the map."""
+
+    def __init__(self, maps: list, status: list, batches: list) -> None:
+        self.maps, self.status, self.batches = maps, status, batches
+
+    def spin_until(self, _cond, _timeout) -> None:
+        if self.batches:
+            self.status.extend(self.batches.pop(0))
+        else:
+            self.maps.append("map")
+
+
+def _status(**values):
+    from types import SimpleNamespace
+
+    kv = [SimpleNamespace(key=k, value=str(v)) for k, v in values.items()]
+    return SimpleNamespace(status=[SimpleNamespace(values=kv)])
+
+
+def test_demo_waits_through_spins_without_status_or_iterations():
+    from super4dr_ros.demo import _wait_optimized
+
+    maps, status = [], []
+    batches = [[], [_status(state="queued")], [_status(state="running", iterations=60, iteration=30)]]
+    last = _wait_optimized(_Probe(maps, status, batches), maps, status, 5.0)
+    assert maps == ["map"] and last == {"state": "running", "iterations": "60", "iteration": "30"}
