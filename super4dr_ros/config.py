@@ -6,8 +6,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from msg_adapters.fields import FieldConfig
-from super4dr_core.mapping.config import MapOptimizerConfig
-from super4dr_core.mapping.gather import GatherConfig
+from super4dr_core.mapping.config import GatherConfig, MapOptimizerConfig
 from super4dr_core.pipeline import ExtrinsicsConfig, FramesConfig, PipelineConfig
 
 

@@ -6,7 +6,24 @@ from dataclasses import dataclass, field, fields
 
 from super4dr_core.errors import ConfigError
 
-__all__ = ["ABLATION_STEPS", "LossConfig", "MapOptimizerConfig", "ModulesConfig", "PriorsConfig"]
+__all__ = ["ABLATION_STEPS", "GatherConfig", "LossConfig", "MapOptimizerConfig", "ModulesConfig", "PriorsConfig"]
+
+
+@dataclass
+class GatherConfig:
+    """Keyframe and scan gathering of map_optimizer_node (no torch: odom_node imports it through the node config)."""
+
+    min_distance_m: float = 1.0  # keyframe spacing: moved this far,
+    min_angle_deg: float = 10.0  # or turned this much,
+    max_interval_s: float = 2.0  # or this long since the last keyframe (0 disables a criterion)
+    max_pose_gap_s: float = 0.5  # scans and images between odometry poses further apart are dropped
+    min_range_m: float = 1.0  # radar points kept for the map
+    max_range_m: float = 80.0
+    buffer_s: float = 10.0  # how long odometry poses and waiting items are kept
+
+    def validate(self) -> None:
+        if self.max_pose_gap_s <= 0 or self.buffer_s <= 0 or not 0 <= self.min_range_m < self.max_range_m:
+            raise ConfigError("keyframes: max_pose_gap_s > 0, buffer_s > 0 and 0 <= min_range_m < max_range_m")
 
 
 @dataclass

@@ -14,27 +14,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from super4dr_core.errors import ConfigError
 from super4dr_core.geometry import interpolate_pose
+from super4dr_core.mapping.config import GatherConfig
 from super4dr_core.mapping.render import Camera
 from super4dr_core.mapping.spool import KeyframeSelector, KeyframeSpool
 
 __all__ = ["GatherConfig", "GatherStats", "KeyframeGatherer"]
-
-
-@dataclass
-class GatherConfig:
-    min_distance_m: float = 1.0  # keyframe spacing: moved this far,
-    min_angle_deg: float = 10.0  # or turned this much,
-    max_interval_s: float = 2.0  # or this long since the last keyframe (0 disables a criterion)
-    max_pose_gap_s: float = 0.5  # scans and images between odometry poses further apart are dropped
-    min_range_m: float = 1.0  # radar points kept for the map
-    max_range_m: float = 80.0
-    buffer_s: float = 10.0  # how long odometry poses and waiting items are kept
-
-    def validate(self) -> None:
-        if self.max_pose_gap_s <= 0 or self.buffer_s <= 0 or not 0 <= self.min_range_m < self.max_range_m:
-            raise ConfigError("keyframes: max_pose_gap_s > 0, buffer_s > 0 and 0 <= min_range_m < max_range_m")
 
 
 @dataclass
