@@ -19,9 +19,11 @@ $(VENV)/.deps-stamp: requirements.txt
 	touch $@
 
 # Non-editable install: pip only installs data_files (ament index marker, lib/ shims, share/) that way.
+# Then the numba kernels are compiled into the installed package's cache (30-40 s once per install).
 $(VENV)/.project-stamp: $(VENV)/.deps-stamp $(PROJECT_SOURCES)
 	$(PY) -m pip install -q --no-deps --no-build-isolation .
 	rm -rf build *.egg-info
+	$(VENV)/bin/super4dr warm-up  # numba kernels into the installed package's cache: nodes start in seconds
 	touch $@
 
 demo: setup
@@ -31,7 +33,8 @@ test: setup
 	$(ROSENV) && $(PY) -m pytest -q test
 
 bench: setup
-	$(ROSENV) && $(PY) bench/bench_odometry.py --data $(DATA) && $(PY) bench/bench_node_latency.py && $(PY) bench/bench_simulate.py \
+	$(ROSENV) && $(PY) bench/bench_odometry.py --data $(DATA) && $(PY) bench/bench_node_latency.py && $(PY) bench/bench_cold_start.py \
+		&& $(PY) bench/bench_simulate.py \
 		&& $(PY) bench/bench_mapping.py --speed --quality
 
 bench-ablation: setup  # the loss ablation (trains 7 networks, one epoch each: about 35 min)

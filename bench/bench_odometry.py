@@ -37,9 +37,9 @@ def run_ours(scans, model: str = "", refine: bool = True, rotation: str = "netwo
              ) -> tuple[np.ndarray, list[float]]:
     from super4dr_core.config import from_dict
     from super4dr_core.odometry import OdometryConfig
-    from super4dr_core.odometry.nn_grid import warm_up
+    from super4dr_core.warmup import warm_up
 
-    warm_up()
+    warm_up(["odometry"])
     model_cfg = {"path": model, "refine": refine, "rotation": rotation}
     odo = RadarOdometry(from_dict(OdometryConfig, {"model": model_cfg}))
     poses, times = [], []

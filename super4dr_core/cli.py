@@ -1,4 +1,5 @@
-"""`super4dr` command line: odometry, eval, replay, topics, simulate, train, optimize (heavy imports deferred)."""
+"""`super4dr` command line: odometry, eval, replay, topics, simulate, train, optimize, warm-up (heavy imports
+deferred)."""
 
 from __future__ import annotations
 
@@ -188,6 +189,17 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_warm_up(args: argparse.Namespace) -> int:
+    from super4dr_core.warmup import KERNEL_SETS, warm_up
+
+    def say(message: str) -> None:
+        print(f"super4dr warm-up: {message}", flush=True)
+
+    took = warm_up(args.only or KERNEL_SETS, log=say)
+    say(", ".join(f"{name} {seconds:.1f} s" for name, seconds in took.items()))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="super4dr", description="Super4DR: 4D radar odometry and mapping tools.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -278,6 +290,11 @@ def build_parser() -> argparse.ArgumentParser:
     op.add_argument("--ablation", action="store_true", help="the module-by-module table (7 runs) instead of one run")
     op.add_argument("--quiet", action="store_true", help="no progress bar")
     op.set_defaults(func=_cmd_optimize)
+
+    w = sub.add_parser("warm-up", help="compile the numba kernels into their on-disk cache (`make setup` runs it)")
+    w.add_argument("--only", nargs="+", choices=["odometry", "render", "simulator"], default=None,
+                   help="these kernel sets only (default: all)")
+    w.set_defaults(func=_cmd_warm_up)
 
     t = sub.add_parser("topics", help="list the topics of a recording with types and counts")
     t.add_argument("bag")

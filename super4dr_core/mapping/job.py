@@ -104,6 +104,10 @@ class MapJob:
 
         try:
             self._set(state="loading")
+            if self.config.backend == "numba":  # compiled by `make setup`; otherwise now, once, and logged
+                from super4dr_core.warmup import warm_up
+
+                warm_up(["render"], log=lambda message: log.info("job %s: %s", self.job_id, message))
             inp = self.spool.load(voxel_size_m=self.voxel_size_m, max_keyframes=self.max_keyframes)
             self._set(state="optimizing", keyframes=len(inp.keyframes), radar_points=len(inp.points))
             log.info("job %s: %d keyframes, %d radar points", self.job_id, len(inp.keyframes), len(inp.points))

@@ -26,16 +26,6 @@ class VoxelGrid:
     cell_m: float
 
 
-def warm_up() -> None:
-    """Compile (or load from numba's cache) the kernels now, so that the first scan is not delayed by it."""
-    from super4dr_core.odometry import _kernels
-
-    grid = build_grid(np.zeros((1, 3)), 1.0)
-    query_grid(grid, np.zeros((1, 3)), 1.0)
-    _kernels.icp(np.zeros((3, 3)), grid.points, grid.cell_start, grid.origin, grid.cell_m, grid.dims, np.eye(4),
-                 1.0, 1, 0.01, 3)
-
-
 def build_grid(points: np.ndarray, min_cell_m: float) -> VoxelGrid:
     """Grid over points (M, 3) with cells >= min_cell_m, enlarged until there are at most 4 M + 8 cells."""
     pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)

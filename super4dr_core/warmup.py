@@ -1,0 +1,104 @@
+"""Compile the numba kernels ahead of use, into numba's on-disk cache beside the installed modules.
+
+numba compiles a `cache=True` kernel on its first call and stores it in the module's `__pycache__`; a later
+process loads it in milliseconds. The first call on a fresh install takes 10-40 s per kernel set, which must not
+happen inside a node's start-up: `make setup` runs `super4dr warm-up` after installing the package, and the nodes
+call `warm_up(["odometry"])` after they have advertised their topics (a no-op load when the cache is warm).
+
+Each set is warmed by running the real code path on tiny inputs, so that exactly the signatures (dtypes, array
+layouts) used at run time are compiled.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["KERNEL_SETS", "kernels_cached", "warm_up"]
+
+
+def _odometry() -> None:
+    from super4dr_core.odometry import _kernels
+    from super4dr_core.odometry.nn_grid import build_grid, query_grid
+
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-5.0, 5.0, (64, 3))
+    grid = build_grid(pts, 1.0)
+    query_grid(grid, pts[:8], 1.0)
+    _kernels.icp(pts[:16], grid.points, grid.cell_start, grid.origin, grid.cell_m, grid.dims, np.eye(4),
+                 1.0, 1, 0.01, 3)
+    _kernels.farthest_points(pts, 8, 0)  # the learned estimator's sampling and neighbour search
+    _kernels.knn_brute(pts[None, :8], pts[None], 4)
+
+
+def _render() -> None:
+    import torch
+
+    from super4dr_core.mapping.render import Camera, render
+
+    for dtype in (torch.float32, torch.float64):  # the optimizer runs float32, the tests float64
+        g = torch.Generator().manual_seed(0)
+        n = 8
+        means = (torch.randn(n, 3, generator=g) * 0.5 + torch.tensor([0.0, 0.0, 4.0])).to(dtype)
+        params = [means, torch.randn(n, 4, generator=g).to(dtype), torch.full((n, 3), 0.2, dtype=dtype),
+                  torch.full((n,), 0.5, dtype=dtype), torch.rand(n, 3, generator=g).to(dtype)]
+        params = [p.requires_grad_(True) for p in params]
+        camera = Camera(np.array([[20.0, 0, 8], [0, 20.0, 6], [0, 0, 1]]), np.eye(4), 16, 12)
+        out = render(*params, camera, backend="numba")
+        (out.rgb.sum() + out.depth.sum() + out.normal.sum() + out.alpha.sum()).backward()
+
+
+def _simulator() -> None:
+    from super4dr_core.sim.config import CameraConfig, SimConfig
+    from super4dr_core.sim.record import record
+
+    with tempfile.TemporaryDirectory() as tmp:
+        record(SimConfig(scene="street", seconds=0.3, camera=CameraConfig(width=32, height=24)), Path(tmp) / "rec")
+
+
+# name -> (the modules whose kernels it compiles, the function that runs them)
+KERNEL_SETS: dict[str, tuple[tuple[str, ...], Callable[[], None]]] = {
+    "odometry": (("super4dr_core.odometry._kernels",), _odometry),
+    "render": (("super4dr_core.mapping.render._kernels",), _render),
+    "simulator": (("super4dr_core.sim._raycast", "super4dr_core.sim._shade"), _simulator),
+}
+
+
+def kernels_cached(name: str) -> bool:
+    """Whether every kernel of the set `name` has a compiled entry in numba's cache that matches its source
+    (False when a kernel has never been compiled, or its source changed since)."""
+    import importlib
+
+    from numba.core.registry import CPUDispatcher
+
+    for module_name in KERNEL_SETS[name][0]:
+        module = importlib.import_module(module_name)
+        for obj in vars(module).values():
+            inlined = isinstance(obj, CPUDispatcher) and obj.targetoptions.get("inline") == "always"
+            if isinstance(obj, CPUDispatcher) and obj._cache is not None and not inlined:  # inlined: no entry
+                try:
+                    if not obj._cache._cache_file._load_index():
+                        return False
+                except (OSError, AttributeError):  # a numba without these internals: assume it must compile
+                    return False
+    return True
+
+
+def warm_up(names: Iterable[str] = tuple(KERNEL_SETS), log: Callable[[str], None] | None = None
+            ) -> dict[str, float]:
+    """Compile (or load from the cache) the kernel sets `names`; seconds each took. `log` is told, before a set
+    that is not cached yet, that it is compiling (that takes 10-40 s once per install)."""
+    took: dict[str, float] = {}
+    for name in names:
+        if name not in KERNEL_SETS:
+            raise KeyError(f"unknown kernel set '{name}' (known: {', '.join(KERNEL_SETS)})")
+        if log is not None and not kernels_cached(name):
+            log(f"compiling the {name} kernels (numba; first start after an install only, 10-40 s)")
+        t0 = time.perf_counter()
+        KERNEL_SETS[name][1]()
+        took[name] = time.perf_counter() - t0
+    return took
