@@ -17,13 +17,14 @@ import argparse
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+from super4dr_ros.procs import NodeNotReady, log_tail, start, stop, wait_ready
 
 DEMO_SCENE = {"scene": "street", "seed": 0, "seconds": 30.0}
 
@@ -42,20 +43,7 @@ def _pick_recording(out: Path, bag: Path | None, seconds: float) -> tuple[Path, 
 
 
 MAP_NODE = "/super4dr_map_optimizer"
-
-
-def _start(cmd: list[str], log: Path) -> subprocess.Popen:
-    return subprocess.Popen(cmd, stdout=open(log, "wb"), stderr=subprocess.STDOUT, start_new_session=True)
-
-
-def _stop(proc: subprocess.Popen | None) -> None:
-    if proc is not None and proc.poll() is None:
-        os.killpg(proc.pid, signal.SIGINT)
-        try:
-            proc.wait(20)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+NODE_READY_TIMEOUT_S = 300.0  # generous: a node's first start without `make setup` compiles its kernels
 
 
 def _wait_optimized(probe, maps: list, status: list, timeout_s: float) -> dict[str, str]:
@@ -127,18 +115,18 @@ def main(argv: list[str] | None = None) -> int:
     bindir = Path(sys.prefix) / "bin"
     extrinsics = bag / "extrinsics.yaml" if bag.is_dir() else None
     params = ["--params-file", str(extrinsics)] if extrinsics is not None and extrinsics.exists() else []
-    odom = _start([str(bindir / "odom_node"), "--ros-args", *params, "-p", f"output.dir:={out}",
-                   "-p", "input.qos:=reliable"], out / "odom_node.log")  # reliable: lossless replay
+    odom = start([str(bindir / "odom_node"), "--ros-args", *params, "-p", f"output.dir:={out}",
+                  "-p", "input.qos:=reliable"], out / "odom_node.log")  # reliable: lossless replay
     mapper = None
     if mapping:
         spool = out / "spool"
         shutil.rmtree(spool, ignore_errors=True)  # a fresh run (a restarted node would resume it)
         shutil.rmtree(out / "maps", ignore_errors=True)
-        mapper = _start([str(bindir / "map_optimizer_node"), "--ros-args", *params, "-p", f"spool_dir:={spool}",
-                         "-p", f"output_dir:={out / 'maps'}", "-p", "input.qos:=reliable",
-                         "-p", f"optimizer.iterations:={args.iterations}",
-                         "-p", f"optimizer.max_gaussians:={args.max_gaussians}",
-                         "-p", f"max_keyframes:={args.max_keyframes}"], out / "map_optimizer_node.log")
+        mapper = start([str(bindir / "map_optimizer_node"), "--ros-args", *params, "-p", f"spool_dir:={spool}",
+                        "-p", f"output_dir:={out / 'maps'}", "-p", "input.qos:=reliable",
+                        "-p", f"optimizer.iterations:={args.iterations}",
+                        "-p", f"optimizer.max_gaussians:={args.max_gaussians}",
+                        "-p", f"max_keyframes:={args.max_keyframes}"], out / "map_optimizer_node.log")
     probe = RosProbe("super4dr_demo")
     last: dict[str, str] = {}
     dense = None
@@ -146,12 +134,13 @@ def main(argv: list[str] | None = None) -> int:
         odoms = probe.record(Odometry, "/odom")
         maps = probe.record(PointCloud2, f"{MAP_NODE}/optimized_map", latched=True)
         status = probe.record(DiagnosticArray, f"{MAP_NODE}/status")
+        # each node says when it is ready (a first start after an install may compile kernels: a long bound)
+        wait_ready(odom, out / "odom_node.log", "odom_node", NODE_READY_TIMEOUT_S)
+        if mapper is not None:
+            wait_ready(mapper, out / "map_optimizer_node.log", "map_optimizer_node", NODE_READY_TIMEOUT_S)
         if not probe.spin_until(lambda: probe.node.count_publishers("/odom") > 0, 30):
-            raise RuntimeError(f"odom_node did not come up; see {out / 'odom_node.log'}")
-        if mapping and not probe.spin_until(lambda: probe.node.count_subscribers("/camera/image_raw") > 0
-                                            or probe.node.count_subscribers("/camera/image_raw/compressed") > 0,
-                                            30):
-            raise RuntimeError(f"map_optimizer_node did not come up; see {out / 'map_optimizer_node.log'}")
+            raise NodeNotReady(f"odom_node is ready but /odom was not discovered in 30 s; its last log lines:\n"
+                               f"{log_tail(out / 'odom_node.log')}")
         t = time.monotonic()
         # with both nodes on the radar topic, the replay starts once it has matched the two
         replay = subprocess.Popen([str(bindir / "super4dr"), "replay", str(bag), "--rate", str(args.rate),
@@ -182,8 +171,8 @@ def main(argv: list[str] | None = None) -> int:
                       f"see {out / 'map_optimizer_node.log'}", flush=True)
     finally:
         probe.close()
-        _stop(odom)
-        _stop(mapper)
+        stop(odom)
+        stop(mapper)
     stamps, poses = zip(*(odometry_to_pose(m) for m in odoms)) if odoms else ((), ())
     est = Trajectory(list(stamps), list(poses))
     metrics = evaluate_odometry(gt, est).as_dict()
@@ -252,4 +241,8 @@ def _maps(out: Path, bag: Path, dense: np.ndarray | None, mapping: bool, T_odom_
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except NodeNotReady as err:  # the cause is in the message (the node's last log lines)
+        print(f"demo: error: {err}", file=sys.stderr)
+        sys.exit(1)

@@ -38,6 +38,7 @@ from super4dr_core.mapping.spool import KeyframeSpool
 from super4dr_ros.config import MapNodeConfig
 from super4dr_ros.node_common import decode_scan, input_qos, spin_node
 from super4dr_ros.params import declare_config
+from super4dr_ros.procs import READY
 
 
 class MapOptimizerNode(Node):
@@ -71,7 +72,7 @@ class MapOptimizerNode(Node):
         self.create_timer(max(c.status_period_s, 0.05), self.on_timer)
         resumed = f", resumed {len(self.spool)} keyframes and {self.spool.scans} scans" if len(self.spool) else ""
         self.get_logger().info(f"super4dr map optimizer: spool {self.spool.path}{resumed}; "
-                               f"optimizer {c.optimizer.strategy}, {c.optimizer.iterations} iterations")
+                               f"optimizer {c.optimizer.strategy}, {c.optimizer.iterations} iterations; {READY}")
 
     def _existing_jobs(self) -> int:
         out = Path(self.config.output_dir)

@@ -14,11 +14,12 @@ from std_srvs.srv import Trigger
 from msg_adapters import build_odometry, xyz_to_pointcloud2
 from super4dr_core.errors import Super4DRError
 from super4dr_core.geometry import invert
-from super4dr_core.odometry.nn_grid import warm_up
 from super4dr_core.pipeline import OdometryPipeline
+from super4dr_core.warmup import warm_up
 from super4dr_ros.config import OdomNodeConfig
 from super4dr_ros.node_common import decode_scan, input_qos, spin_node
 from super4dr_ros.params import declare_config
+from super4dr_ros.procs import READY
 
 
 def _rotate_covariance(cov: np.ndarray, R: np.ndarray) -> np.ndarray:
@@ -35,7 +36,6 @@ class OdomNode(Node):
         super().__init__("super4dr_odometry")
         self.config: OdomNodeConfig = declare_config(self, OdomNodeConfig)
         self.pipeline = OdometryPipeline(self.config)
-        warm_up()  # JIT kernels ready before the first scan arrives
         self._warned_xyz_only = False
         self._path = Path()  # grows by one PoseStamped per scan; rebuilding it each period would stall the executor
         self._path.header.frame_id = self.config.frames.odom
@@ -59,10 +59,13 @@ class OdomNode(Node):
             self.tf_broadcaster = TransformBroadcaster(self)
         except ImportError:
             self.get_logger().info("tf2_ros is not installed: the odom->base_link transform is not broadcast")
+        # the topics and services are advertised (DDS discovery runs in its own threads); the kernels are
+        # compiled or loaded from numba's cache now, before the first scan (`make setup` compiles them)
+        warm_up(["odometry"], log=self.get_logger().info)
         self.get_logger().info(
             f"super4dr odometry ({'learned: ' + self.config.model.path if self.config.uses_model else 'geometric'})"
             f" on '{self.resolve_topic_name('radar/points')}', "
-            f"frames {frames.odom} -> {frames.base}"
+            f"frames {frames.odom} -> {frames.base}; {READY}"
         )
 
     def on_cloud(self, msg: PointCloud2) -> None:

@@ -1,14 +1,19 @@
-"""Subprocess helpers: every process in its own group, loopback env from conftest, stopped by group id."""
+"""Subprocess helpers: every process in its own group, loopback env from conftest, stopped by group id; nodes are
+waited for by their own readiness line (super4dr_ros.procs)."""
 
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import sys
 from pathlib import Path
 
+from super4dr_ros.procs import log_tail, start, stop, wait_ready
+
+__all__ = ["BIN", "exe", "log_tail", "run", "start", "start_node", "stop", "wait_ready"]
+
 BIN = Path(sys.prefix) / "bin"
+NODE_READY_TIMEOUT_S = 180.0  # a first start on a fresh install may compile the kernels
 
 
 def exe(name: str) -> str:
@@ -17,20 +22,15 @@ def exe(name: str) -> str:
     return str(path)
 
 
-def start(cmd: list[str], log_path: Path) -> subprocess.Popen:
-    log = open(log_path, "wb")
-    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=dict(os.environ), start_new_session=True)
-
-
-def stop(proc: subprocess.Popen, timeout: float = 10.0) -> int:
-    if proc.poll() is None:
-        os.killpg(proc.pid, signal.SIGINT)
-        try:
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
-    return proc.returncode
+def start_node(cmd: list[str], log_path: Path) -> subprocess.Popen:
+    """Start a node and return once it has logged that it is ready (NodeNotReady, with its log, otherwise)."""
+    proc = start(cmd, log_path)
+    try:
+        wait_ready(proc, log_path, Path(cmd[0]).name, NODE_READY_TIMEOUT_S)
+    except BaseException:
+        stop(proc)
+        raise
+    return proc
 
 
 def run(cmd: list[str], timeout: float = 300) -> subprocess.CompletedProcess:

@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from proc_helpers import exe, start, stop
+from proc_helpers import exe, start, start_node, stop
 
 pytestmark = pytest.mark.timeout(420)
 
@@ -28,7 +28,7 @@ def _map_node(tmp_path, recording, *params: str):
             "-p", "input.qos:=reliable", "-p", "status_period_s:=0.2", "-p", "keyframes.min_distance_m:=1.0"]
     for p in params:
         args += ["-p", p]
-    return start(args, tmp_path / "map_node.log")
+    return start_node(args, tmp_path / "map_node.log")
 
 
 def _wait_service(probe, name: str, timeout: float = 30.0) -> None:
@@ -61,8 +61,8 @@ def test_replay_optimize_and_publish_a_map_better_than_the_radar_map(recording, 
     odoms = ros_probe.record(Odometry, "/odom")
     maps = ros_probe.record(PointCloud2, f"{NODE}/optimized_map", latched=True)
     status = ros_probe.record(DiagnosticArray, f"{NODE}/status")
-    odom = start([exe("odom_node"), "--ros-args", "--params-file", str(recording / "extrinsics.yaml"),
-                  "-p", "input.qos:=reliable", "-p", f"output.dir:={tmp_path / 'odom'}"], tmp_path / "odom.log")
+    odom = start_node([exe("odom_node"), "--ros-args", "--params-file", str(recording / "extrinsics.yaml"),
+                       "-p", "input.qos:=reliable", "-p", f"output.dir:={tmp_path / 'odom'}"], tmp_path / "odom.log")
     mapper = _map_node(tmp_path, recording, "optimizer.iterations:=200")
     try:
         assert ros_probe.spin_until(lambda: ros_probe.node.count_publishers("/odom") > 0, 30), "odom_node not up"
@@ -117,7 +117,7 @@ def test_killed_during_gathering_restarts_without_losing_keyframes(recording, tm
     args = [exe("map_optimizer_node"), "--ros-args", "--params-file", str(recording / "extrinsics.yaml"),
             "-p", f"spool_dir:={tmp_path / 'spool'}", "-p", f"output_dir:={tmp_path / 'maps'}",
             "-p", "input.qos:=reliable", "-p", "keyframes.min_distance_m:=1.0", "-r", "odom:=/ground_truth/odom"]
-    node = start(args, tmp_path / "first.log")
+    node = start_node(args, tmp_path / "first.log")
     _wait_service(ros_probe, f"{NODE}/optimize")
     first = start([exe("super4dr"), "replay", str(recording), "--rate", "2", "--duration", "4", *topics],
                   tmp_path / "replay1.log")
@@ -131,7 +131,7 @@ def test_killed_during_gathering_restarts_without_losing_keyframes(recording, tm
     n_before = sum(1 for k in before if k.endswith(".json"))
     assert n_before >= 3, before
 
-    node = start(args, tmp_path / "second.log")
+    node = start_node(args, tmp_path / "second.log")
     try:
         _wait_service(ros_probe, f"{NODE}/optimize")
         second = start([exe("super4dr"), "replay", str(recording), "--rate", "2", "--start", "4", *topics],

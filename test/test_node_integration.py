@@ -8,7 +8,7 @@ import pytest
 from super4dr_core.sim import simple_world as synthetic
 from msg_adapters import RosbagsFactory, scan_to_pointcloud2
 from msg_adapters.builders import odometry_to_pose
-from proc_helpers import exe, run, start, stop
+from proc_helpers import exe, run, start, start_node, stop
 from super4dr_core.eval.trajectory import evaluate_odometry
 from super4dr_core.geometry import invert
 from super4dr_core.io.bags import BagReader, BagWriter
@@ -19,12 +19,12 @@ from super4dr_core.types import RadarScan, Trajectory
 pytestmark = pytest.mark.timeout(240)
 
 
-def _node(tmp_path, *params: str):
+def _node(tmp_path, *params: str, ready: bool = True):
     args = [exe("odom_node"), "--ros-args", "-p", f"output.dir:={tmp_path / 'saved'}", "-p",
             "map.publish_period_s:=0.5"]
     for p in params:
         args += ["-p", p]
-    return start(args, tmp_path / "node.log")
+    return (start_node if ready else start)(args, tmp_path / "node.log")
 
 
 def test_replayed_vod_bag_matches_offline_cli(vod_bag, tmp_path, ros_probe):
@@ -119,7 +119,7 @@ def test_looped_replay_resets_and_sparse_scans_are_skipped(tmp_path, ros_probe):
 
 
 def test_bad_parameters_exit_with_a_clear_message(tmp_path):
-    node = _node(tmp_path, "preprocess.max_range_m:=-5.0")
+    node = _node(tmp_path, "preprocess.max_range_m:=-5.0", ready=False)
     code = node.wait(30)
     log = (tmp_path / "node.log").read_text()
     assert code == 2 and "min_range_m < max_range_m" in log and "Traceback" not in log

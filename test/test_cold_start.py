@@ -1,0 +1,83 @@
+"""Cold start: kernels compiled at install (`super4dr warm-up`), nodes that advertise before they compile, and a
+readiness line the demo and the tests wait for (with the node's log in the error when it does not come).
+
+A fresh install is simulated by an empty NUMBA_CACHE_DIR: numba then finds no compiled kernel, as after
+`pip install` without `make setup`'s warm-up. (Start-up times are measured in bench/bench_cold_start.py.)
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import time
+
+import pytest
+
+from proc_helpers import exe, log_tail, start, stop
+from super4dr_ros.procs import NodeNotReady, wait_ready
+
+pytestmark = pytest.mark.timeout(300)
+
+
+def _env(cache_dir) -> dict[str, str]:
+    return {**os.environ, "NUMBA_CACHE_DIR": str(cache_dir)}
+
+
+def test_warm_up_compiles_once_into_the_cache(tmp_path):
+    cache = tmp_path / "numba_cache"
+    cmd = [exe("super4dr"), "warm-up", "--only", "odometry"]
+    first = subprocess.run(cmd, capture_output=True, text=True, timeout=240, env=_env(cache))
+    assert first.returncode == 0, first.stderr
+    assert "compiling the odometry kernels" in first.stdout
+    assert any(cache.rglob("*.nbi")), "nothing was written to numba's cache"
+    second = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=_env(cache))
+    assert second.returncode == 0, second.stderr
+    assert "compiling" not in second.stdout and "odometry" in second.stdout  # loaded from the cache
+
+
+def test_odom_node_advertises_before_it_compiles_and_says_so(tmp_path, ros_probe):
+    """With nothing compiled, the node's topics are in the graph while it compiles; then it logs `ready`."""
+    log = tmp_path / "odom.log"
+    proc = subprocess.Popen([exe("odom_node"), "--ros-args", "-p", f"output.dir:={tmp_path / 'out'}"],
+                            stdout=open(log, "wb"), stderr=subprocess.STDOUT, env=_env(tmp_path / "empty_cache"),
+                            start_new_session=True)
+    try:
+        seen_before_ready = False
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline and "; ready" not in log.read_text():
+            ros_probe.spin_until(lambda: False, 0.1)
+            if ros_probe.node.count_publishers("/odom") > 0 and "; ready" not in log.read_text():
+                seen_before_ready = True
+            assert proc.poll() is None, log_tail(log)
+        text = log.read_text()
+        assert "; ready" in text, log_tail(log)
+        assert "compiling the odometry kernels" in text
+        assert text.index("compiling the odometry kernels") < text.index("; ready")
+        assert seen_before_ready, "/odom was only advertised after the kernels were compiled"
+        names = {name for name, _ in ros_probe.node.get_service_names_and_types()}
+        assert {"/super4dr_odometry/reset", "/super4dr_odometry/save_map"} <= names
+    finally:
+        stop(proc)
+
+
+def test_map_optimizer_node_logs_ready(tmp_path):
+    log = tmp_path / "map.log"
+    proc = start([exe("map_optimizer_node"), "--ros-args", "-p", f"spool_dir:={tmp_path / 'spool'}",
+                  "-p", f"output_dir:={tmp_path / 'maps'}"], log)
+    try:
+        wait_ready(proc, log, "map_optimizer_node", 120)
+    finally:
+        assert stop(proc) == 0, log_tail(log)
+
+
+def test_a_node_that_exits_is_reported_with_its_log(tmp_path):
+    log = tmp_path / "bad.log"
+    proc = start([exe("odom_node"), "--ros-args", "-p", "preprocess.max_range_m:=-5.0"], log)
+    try:
+        with pytest.raises(NodeNotReady) as err:
+            wait_ready(proc, log, "odom_node", 120)
+    finally:
+        stop(proc)
+    message = str(err.value)
+    assert "exited with code 2" in message and "min_range_m < max_range_m" in message  # the real cause
+
