@@ -9,8 +9,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -54,9 +52,13 @@ def main() -> int:
     from msg_adapters import scan_to_pointcloud2
 
     scans, source = load_scans(args.bag)
-    node_proc = subprocess.Popen([os.environ.get("BENCH_NODE", str(Path(sys.prefix) / "bin" / "odom_node")), "--ros-args", "-p",
-                                  "map.publish_period_s:=" + os.environ.get("BENCH_MAP_PERIOD", "1.0")], start_new_session=True,
-                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    from super4dr_ros.procs import start, stop, wait_ready
+
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    log = args.out.with_suffix(".node.log")
+    node_proc = start([os.environ.get("BENCH_NODE", str(Path(sys.prefix) / "bin" / "odom_node")), "--ros-args", "-p",
+                       "map.publish_period_s:=" + os.environ.get("BENCH_MAP_PERIOD", "1.0")], log)
+    wait_ready(node_proc, log, "odom_node")
     rclpy.init()
     node = rclpy.create_node("super4dr_latency_bench")
     sent: dict[int, float] = {}
@@ -92,8 +94,7 @@ def main() -> int:
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-        os.killpg(node_proc.pid, signal.SIGINT)
-        node_proc.wait(10)
+        stop(node_proc)
     lat = np.asarray(latency_ms)
     result = {"source": source, "rate_hz": args.rate, "sent": args.count, "received": int(lat.size),
               "p50_ms": float(np.percentile(lat, 50)) if lat.size else None,
