@@ -65,6 +65,14 @@ def rotation_angle_rad(R: np.ndarray) -> float:
     return float(np.arctan2(sin, cos))
 
 
+def with_yaw_of(R_tilt: np.ndarray, R_yaw: np.ndarray) -> np.ndarray:
+    """The rotation with the yaw (about z) of R_yaw and the pitch and roll of R_tilt (ZYX Euler angles): e.g. a
+    planar estimator's heading change combined with a 3-D registration's tilt."""
+    _, pitch, roll = Rotation.from_matrix(R_tilt).as_euler("ZYX")
+    yaw = Rotation.from_matrix(R_yaw).as_euler("ZYX")[0]
+    return Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_matrix()
+
+
 def se3_exp(xi: np.ndarray) -> np.ndarray:
     """Pose from a twist (6,) = (translation, rotation vector), first-order translation coupling."""
     T = np.eye(4)

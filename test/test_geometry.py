@@ -61,3 +61,15 @@ def test_interpolate_pose_endpoints_and_middle():
     mid = interpolate_pose(T0, T1, 0.5)
     assert mid[0, 3] == pytest.approx(1.0)
     assert Rotation.from_matrix(mid[:3, :3]).as_euler("zyx", degrees=True)[0] == pytest.approx(45.0)
+
+
+def test_with_yaw_of_takes_the_heading_of_one_and_the_tilt_of_the_other():
+    from scipy.spatial.transform import Rotation
+
+    from super4dr_core.geometry import with_yaw_of
+
+    tilt = Rotation.from_euler("ZYX", [0.3, 0.05, -0.02]).as_matrix()
+    heading = Rotation.from_euler("ZYX", [-0.1, 0.4, 0.2]).as_matrix()
+    np.testing.assert_allclose(Rotation.from_matrix(with_yaw_of(tilt, heading)).as_euler("ZYX"), [-0.1, 0.05, -0.02],
+                               atol=1e-12)
+    np.testing.assert_allclose(with_yaw_of(tilt, tilt), tilt, atol=1e-12)

@@ -11,12 +11,13 @@ import sys
 import numpy as np
 import pytest
 import torch
+from scipy.spatial.transform import Rotation
 
 from proc_helpers import exe, run
 from super4dr_core.config import from_dict
 from super4dr_core.odometry import OdometryConfig, RadarOdometry
 from super4dr_core.odometry.network import NetworkConfig, RadarOdometryNet, batch_scans, prepare_scan
-from super4dr_core.odometry.train import TrainConfig, load_checkpoint, load_sequence, train
+from super4dr_core.odometry.train import TrainConfig, load_checkpoint, load_sequence, save_untrained, train
 from super4dr_core.sim import simple_world
 
 TINY = {"n_points": 48, "width": 8, "k_small": 4, "k_large": 8, "k_cost": 6, "k_patch": 4}
@@ -176,13 +177,18 @@ def test_learned_estimator_in_radar_odometry(tiny_checkpoint):
         for s in scans:
             poses.append(odo.register_scan(s))
             statuses.add(odo.last_step.status)
-            if len(poses) > 1:  # the step's rotation against the network's
+            if len(poses) > 1:  # the step's rotation (its heading, when refined with the network's) vs the network's
                 step = np.linalg.inv(poses[-2]) @ poses[-1]
-                rotation_gaps.append(np.abs(step[:3, :3] - odo.learned._last[:3, :3]).max())
+                net = odo.learned._last[:3, :3]
+                if refine and rotation == "network":
+                    yaw = Rotation.from_matrix(step[:3, :3]).as_euler("ZYX")[0]
+                    rotation_gaps.append(abs(yaw - Rotation.from_matrix(net).as_euler("ZYX")[0]))
+                else:
+                    rotation_gaps.append(np.abs(step[:3, :3] - net).max())
         statuses.discard("initialized")
         assert np.isfinite(np.asarray(poses)).all()
         assert statuses == ({"registered"} if refine else {"learned"})
-        if rotation == "network":  # refined or not, the rotation is the network's
+        if rotation == "network":  # refined or not, the heading is the network's (refined: tilt from the registration)
             assert max(rotation_gaps) < 1e-6
         else:  # the registration moved it
             assert max(rotation_gaps) > 1e-4
@@ -190,6 +196,26 @@ def test_learned_estimator_in_radar_odometry(tiny_checkpoint):
     assert not odo.learned._history and odo.learned._hidden is None
     with pytest.raises(Exception, match="model.path"):
         from_dict(OdometryConfig, {"estimator": "learned"})
+
+
+def test_refined_learned_mode_takes_its_tilt_from_the_registration(tmp_path):
+    """The planar network gives the heading; roll and pitch come from the registration, so a pitching platform
+    is tracked about as well as by the geometric estimator, instead of keeping its first tilt."""
+    save_untrained(from_dict(TrainConfig, {"network": TINY}), tmp_path / "untrained.pt")  # a soft ICP: no training
+    scans, truth = simple_world.scans(100, seed=4, pitch_rate=0.01)
+
+    def pitch_deg(T):
+        return np.degrees(Rotation.from_matrix(T[:3, :3]).as_euler("ZYX")[1])
+
+    true_pitch = np.array([pitch_deg(T) for T in truth])
+    errors = {}
+    for name, config in (("learned", {"model": {"path": str(tmp_path / "untrained.pt")}}), ("geometric", {})):
+        odo = RadarOdometry(from_dict(OdometryConfig, config))
+        est = np.array([pitch_deg(odo.register_scan(s)) for s in scans])
+        errors[name] = float(np.abs(est - true_pitch).max())
+    assert np.ptp(true_pitch) > 3.0  # the platform pitches by several degrees (a frozen tilt errs by that much)
+    assert errors["learned"] < 0.6 * np.ptp(true_pitch), errors
+    assert errors["learned"] < errors["geometric"] + 1.0, errors
 
 
 def test_odometry_cli_with_a_model(tiny_checkpoint, tmp_path):

@@ -7,7 +7,15 @@ from typing import Literal
 
 import numpy as np
 
-from super4dr_core.geometry import invert, orthonormalized, rotation_angle_rad, se3_exp, se3_log, transform_points
+from super4dr_core.geometry import (
+    invert,
+    orthonormalized,
+    rotation_angle_rad,
+    se3_exp,
+    se3_log,
+    transform_points,
+    with_yaw_of,
+)
 from super4dr_core.odometry.config import OdometryConfig
 from super4dr_core.odometry.doppler import EgoVelocity, dynamic_mask, estimate_ego_velocity
 from super4dr_core.odometry.geometric import AdaptiveThreshold, LocalMap, preprocess_mask, register_points
@@ -206,7 +214,10 @@ class RadarOdometry:
                                              covariance=self.covariance.copy(), **base), dt)
         T = self._fuse_motion_prior(T_pred, result.T, result.covariance)
         if self.learned is not None and cfg.model.rotation == "network":
-            T[:3, :3] = T_pred[:3, :3]  # the registration's translation under the network's rotation
+            # the step's yaw from the network, its roll and pitch (and the translation) from the registration: the
+            # planar network observes no tilt, which would otherwise stay at its first value
+            R_last = self.last_pose[:3, :3]
+            T[:3, :3] = R_last @ with_yaw_of(R_last.T @ T[:3, :3], R_last.T @ T_pred[:3, :3])
         message = ""
         if ego is not None and ego.valid and dt > 0:
             T, message = self._fuse_doppler(T, result.covariance[:3, :3], ego, dt)

@@ -30,23 +30,27 @@ def world_points(rng: np.random.Generator, n: int = 60000) -> np.ndarray:
 
 
 def trajectory(n: int, dt: float = 0.1, speed: float = 8.0, yaw_rate: float = 0.05, *,
-               period_s: float | None = 20.0) -> list[np.ndarray]:
+               period_s: float | None = 20.0, pitch_rate: float = 0.0) -> list[np.ndarray]:
     """Poses T_world_radar along the street: constant speed, yaw rate yaw_rate * cos(2 pi t / period_s), so the
-    heading swings by +-yaw_rate * period_s / (2 pi) and the path stays in the street (period_s None: constant)."""
+    heading swings by +-yaw_rate * period_s / (2 pi) and the path stays in the street (period_s None: constant);
+    pitch rate pitch_rate * sin(2 pi t / period_s) (rad/s, nose down positive), a crest or dip each half period."""
     poses, T = [], np.eye(4)
     for k in range(n):
         poses.append(T.copy())
-        rate = yaw_rate if period_s is None else yaw_rate * np.cos(2 * np.pi * k * dt / period_s)
-        T = T @ make_pose(Rotation.from_euler("z", rate * dt).as_matrix(), [speed * dt, 0, 0])
+        phase = 2 * np.pi * k * dt / period_s if period_s is not None else 0.0
+        rate = yaw_rate if period_s is None else yaw_rate * np.cos(phase)
+        pitch = pitch_rate * (np.sin(phase) if period_s is not None else 1.0)
+        T = T @ make_pose(Rotation.from_euler("ZY", [rate * dt, pitch * dt]).as_matrix(), [speed * dt, 0, 0])
     return poses
 
 
 def scans(n: int = 60, *, seed: int = 0, points: int = 250, noise_m: float = 0.05, with_rrv: bool = False,
-          movers: int = 0, dt: float = 0.1, speed: float = 8.0) -> tuple[list[RadarScan], list[np.ndarray]]:
+          movers: int = 0, dt: float = 0.1, speed: float = 8.0, pitch_rate: float = 0.0
+          ) -> tuple[list[RadarScan], list[np.ndarray]]:
     """Scans (sensor frame, ~`points` each, 70 deg half FoV, 60 m range) and their true poses T_world_radar."""
     rng = np.random.default_rng(seed)
     world = world_points(rng)
-    poses = trajectory(n, dt, speed)
+    poses = trajectory(n, dt, speed, pitch_rate=pitch_rate)
     out = []
     for k, T in enumerate(poses):
         local = transform_points(invert(T), world)
