@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from super4dr_core.odometry import losses as L
+from super4dr_core.odometry.kabsch import transform, weighted_kabsch
 
 
 def _rot_z(a: torch.Tensor) -> torch.Tensor:
@@ -88,8 +89,8 @@ def test_weighted_kabsch_recovers_a_transform():
     x = _cloud(50)
     R = _rot_z(torch.tensor([0.3], dtype=torch.float64))
     t = torch.tensor([[1.0, -2.0, 0.5]], dtype=torch.float64)
-    y = L.transform(R, t, x)
-    R_est, t_est = L.weighted_kabsch(x, y, torch.rand(1, 50, dtype=torch.float64) + 0.1)
+    y = transform(R, t, x)
+    R_est, t_est = weighted_kabsch(x, y, torch.rand(1, 50, dtype=torch.float64) + 0.1)
     assert torch.allclose(R_est, R, atol=1e-9) and torch.allclose(t_est, t, atol=1e-9)
 
 

@@ -16,8 +16,11 @@ from scipy.spatial.transform import Rotation
 from proc_helpers import exe, run
 from super4dr_core.config import from_dict
 from super4dr_core.odometry import OdometryConfig, RadarOdometry
-from super4dr_core.odometry.network import NetworkConfig, RadarOdometryNet, batch_scans, prepare_scan
-from super4dr_core.odometry.train import TrainConfig, load_checkpoint, load_sequence, save_untrained, train
+from super4dr_core.odometry.checkpoint import load_checkpoint
+from super4dr_core.odometry.config import NetworkConfig
+from super4dr_core.odometry.network import RadarOdometryNet, batch_scans
+from super4dr_core.odometry.scans import prepare_scan
+from super4dr_core.odometry.train import TrainConfig, load_sequence, save_untrained, train
 from super4dr_core.sim import simple_world
 
 TINY = {"n_points": 48, "width": 8, "k_small": 4, "k_large": 8, "k_cost": 6, "k_patch": 4}
@@ -74,7 +77,7 @@ def test_forward_shapes_and_rotation(variant):
 def _moved_scan(cfg, yaw_deg, shift, seed=0):
     """A simulated scan and the same points seen from a frame moved by (yaw, shift): (source, target, T)."""
     from super4dr_core.geometry import make_pose
-    from super4dr_core.odometry.network import PreparedScan
+    from super4dr_core.odometry.scans import PreparedScan
 
     scans, _ = simple_world.scans(1, seed=seed)
     p = prepare_scan(scans[0].xyz, None, None, cfg, np.random.default_rng(seed))
@@ -105,7 +108,7 @@ def test_untrained_network_registers_a_moved_scan():
 
 
 def test_planar_kabsch_and_its_gradient():
-    from super4dr_core.odometry.network import planar_kabsch
+    from super4dr_core.odometry.kabsch import planar_kabsch
 
     torch.manual_seed(0)
     a = torch.randn(2, 40, 3, dtype=torch.float64) * 5
@@ -123,7 +126,8 @@ def test_planar_kabsch_and_its_gradient():
 
 
 def test_knn_and_fps_kernels_match_their_references():
-    from super4dr_core.odometry.network import farthest_point_sampling, knn
+    from super4dr_core.odometry.network import knn
+    from super4dr_core.odometry.scans import farthest_point_sampling
 
     rng = np.random.default_rng(0)
     q = torch.as_tensor(rng.normal(0, 10, (2, 100, 3)), dtype=torch.float32)
@@ -235,7 +239,7 @@ def test_odometry_teacher_poses_follow_the_augmentation(tmp_path):
     """With the geometric odometry as teacher, a reversed and shifted segment keeps teacher steps that map its
     (shifted) points exactly as the original step maps the original points."""
     from super4dr_core.geometry import make_pose
-    from super4dr_core.odometry.network import PreparedScan
+    from super4dr_core.odometry.scans import PreparedScan
     from super4dr_core.odometry.train import _augment, _teacher_steps
 
     rng = np.random.default_rng(0)
@@ -258,7 +262,7 @@ def test_odometry_teacher_poses_follow_the_augmentation(tmp_path):
 
 def test_build_target_poses_the_last_scans_into_the_previous_frame():
     from super4dr_core.geometry import invert, make_pose
-    from super4dr_core.odometry.network import PreparedScan, build_target
+    from super4dr_core.odometry.scans import PreparedScan, build_target
 
     rng = np.random.default_rng(0)
     world = rng.normal(0, 10, (60, 3))

@@ -109,3 +109,46 @@ class OdometryConfig:
     @property
     def uses_model(self) -> bool:
         return self.estimator == "learned" or bool(self.model.path)
+
+
+@dataclass
+class NetworkConfig:
+    n_points: int = 256
+    use_features: bool = False  # RRV and RCS as point features (the shared VoD bags have xyz only)
+    use_clusters: bool = True  # the cluster feature generator and cluster-aware cost volume
+    width: int = 24  # channels of the first set-conv scale (the second has twice as many)
+    k_small: int = 8  # set-conv neighbourhoods
+    k_large: int = 16
+    k_cost: int = 8  # target neighbours per source point in the cost volume
+    k_patch: int = 8  # source neighbours aggregated per point (patch-to-patch)
+    # correspondence steps: warp the source by the current estimate (from the motion prior), soft-match it to
+    # its target neighbours by the cost volume, solve the confidence-weighted Kabsch step; 0: heads alone
+    iterations: int = 2
+    # the correspondence steps solve yaw and x, y only (a ground vehicle: a radar's narrow elevation leaves
+    # height, pitch and roll weakly observed); those follow the prior and the heads' residual
+    planar: bool = True
+    # the Eq. 6 regression heads add a residual after the correspondence steps (always used when iterations is
+    # 0); off by default: on held-out VoD sequences their per-step noise made the rotation drift (see README)
+    residual_heads: bool = False
+    # the target: the last `target_scans` scans, posed into the previous scan's frame and sampled (FPS) to
+    # `target_points` (a scan-to-submap step; 1: the paper's scan-to-scan, the previous scan as it is)
+    target_scans: int = 1
+    target_points: int = 1024
+    dbscan_eps_m: float = 3.0  # the paper: 3 m and 3 points for VoD
+    dbscan_min_samples: int = 3
+    min_height_m: float = -3.0
+    max_height_m: float = 3.0
+
+    def validate(self) -> None:
+        if self.n_points < 16 or self.width < 4:
+            raise ConfigError("network: n_points >= 16 and width >= 4")
+        if min(self.k_small, self.k_large, self.k_cost, self.k_patch) < 1:
+            raise ConfigError("network: neighbourhood sizes must be >= 1")
+        if self.iterations < 0:
+            raise ConfigError("network: iterations must be >= 0")
+        if self.target_scans < 1 or self.target_points < 16:
+            raise ConfigError("network: target_scans >= 1 and target_points >= 16")
+
+    @property
+    def feature_dim(self) -> int:
+        return 2 if self.use_features else 0

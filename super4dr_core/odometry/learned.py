@@ -21,7 +21,7 @@ class LearnedMotion:
     def __init__(self, config: ModelConfig) -> None:
         import torch
 
-        from super4dr_core.odometry.train import load_checkpoint
+        from super4dr_core.odometry.checkpoint import load_checkpoint
 
         if config.threads:
             torch.set_num_threads(config.threads)
@@ -53,14 +53,15 @@ class LearnedMotion:
         """T_prev_curr (4, 4) from the previous scan to this one, starting from `prior` (a motion guess, e.g.
         constant velocity; None: the network's last step); identity for the first. The target is built from
         the last scans posed by the network's own steps."""
-        from super4dr_core.odometry.network import prepare_scan
+        from super4dr_core.odometry.scans import prepare_scan
 
         cur = prepare_scan(scan.xyz, scan.rrv, scan.rcs, self.net.config, self._rng, scan.stamp_ns)
         return self.step_prepared(cur, prior)
 
     def step_prepared(self, cur, prior: np.ndarray | None = None) -> np.ndarray:
         """`step` for a scan already through `prepare_scan` (a PreparedScan)."""
-        from super4dr_core.odometry.network import batch_scans, build_target, gather_encodings
+        from super4dr_core.odometry.network import batch_scans, gather_encodings
+        from super4dr_core.odometry.scans import build_target
 
         torch = self._torch
         T = np.eye(4)

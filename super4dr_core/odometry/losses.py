@@ -10,6 +10,8 @@ from dataclasses import dataclass, field
 
 import torch
 
+from super4dr_core.odometry.kabsch import transform, weighted_kabsch
+
 __all__ = [
     "LossConfig",
     "SelfSupervisedObjective",
@@ -21,12 +23,7 @@ __all__ = [
     "gmm_alignment_loss",
     "rotmat_to_euler",
     "teacher_guidance_loss",
-    "weighted_kabsch",
 ]
-
-
-def transform(R: torch.Tensor, t: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
-    return x @ R.transpose(-1, -2) + t.unsqueeze(-2)
 
 
 def _nn(a: torch.Tensor, b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -111,20 +108,6 @@ def cauchy_schwarz_divergence(a: torch.Tensor, b: torch.Tensor, sigma: float = 0
 def gmm_alignment_loss(src_moved: torch.Tensor, tgt: torch.Tensor, sigma: float = 0.5) -> torch.Tensor:
     """L_ga: the CS divergence of the transformed source and the target GMMs."""
     return cauchy_schwarz_divergence(src_moved, tgt, sigma).mean()
-
-
-def weighted_kabsch(src: torch.Tensor, dst: torch.Tensor, w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Batched R (B, 3, 3), t (B, 3) minimising sum_i w_i ||R src_i + t - dst_i||^2."""
-    w = w / w.sum(-1, keepdim=True).clamp(min=1e-12)
-    mu_s = (w.unsqueeze(-1) * src).sum(1)
-    mu_d = (w.unsqueeze(-1) * dst).sum(1)
-    H = torch.einsum("bn,bni,bnj->bij", w, src - mu_s.unsqueeze(1), dst - mu_d.unsqueeze(1))
-    U, _, Vh = torch.linalg.svd(H)
-    V = Vh.transpose(-1, -2)
-    d = torch.sign(torch.linalg.det(V @ U.transpose(-1, -2)))
-    D = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], -1))
-    R = V @ D @ U.transpose(-1, -2)
-    return R, mu_d - (R @ mu_s.unsqueeze(-1)).squeeze(-1)
 
 
 @torch.no_grad()

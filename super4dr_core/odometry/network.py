@@ -27,152 +27,11 @@ import numpy as np
 import torch
 from torch import nn
 
-from super4dr_core.errors import ConfigError
-from super4dr_core.odometry.losses import transform, weighted_kabsch
+from super4dr_core.odometry.config import NetworkConfig
+from super4dr_core.odometry.kabsch import planar_kabsch, transform, weighted_kabsch
+from super4dr_core.odometry.scans import PreparedScan
 
-__all__ = ["NetworkConfig", "PreparedScan", "RadarOdometryNet", "batch_scans", "build_target", "gather_encodings",
-           "prepare_scan", "quat_to_rotmat"]
-
-
-@dataclass
-class NetworkConfig:
-    n_points: int = 256
-    use_features: bool = False  # RRV and RCS as point features (the shared VoD bags have xyz only)
-    use_clusters: bool = True  # the cluster feature generator and cluster-aware cost volume
-    width: int = 24  # channels of the first set-conv scale (the second has twice as many)
-    k_small: int = 8  # set-conv neighbourhoods
-    k_large: int = 16
-    k_cost: int = 8  # target neighbours per source point in the cost volume
-    k_patch: int = 8  # source neighbours aggregated per point (patch-to-patch)
-    # correspondence steps: warp the source by the current estimate (from the motion prior), soft-match it to
-    # its target neighbours by the cost volume, solve the confidence-weighted Kabsch step; 0: heads alone
-    iterations: int = 2
-    # the correspondence steps solve yaw and x, y only (a ground vehicle: a radar's narrow elevation leaves
-    # height, pitch and roll weakly observed); those follow the prior and the heads' residual
-    planar: bool = True
-    # the Eq. 6 regression heads add a residual after the correspondence steps (always used when iterations is
-    # 0); off by default: on held-out VoD sequences their per-step noise made the rotation drift (see README)
-    residual_heads: bool = False
-    # the target: the last `target_scans` scans, posed into the previous scan's frame and sampled (FPS) to
-    # `target_points` (a scan-to-submap step; 1: the paper's scan-to-scan, the previous scan as it is)
-    target_scans: int = 1
-    target_points: int = 1024
-    dbscan_eps_m: float = 3.0  # the paper: 3 m and 3 points for VoD
-    dbscan_min_samples: int = 3
-    min_height_m: float = -3.0
-    max_height_m: float = 3.0
-
-    def validate(self) -> None:
-        if self.n_points < 16 or self.width < 4:
-            raise ConfigError("network: n_points >= 16 and width >= 4")
-        if min(self.k_small, self.k_large, self.k_cost, self.k_patch) < 1:
-            raise ConfigError("network: neighbourhood sizes must be >= 1")
-        if self.iterations < 0:
-            raise ConfigError("network: iterations must be >= 0")
-        if self.target_scans < 1 or self.target_points < 16:
-            raise ConfigError("network: target_scans >= 1 and target_points >= 16")
-
-    @property
-    def feature_dim(self) -> int:
-        return 2 if self.use_features else 0
-
-
-@dataclass
-class PreparedScan:
-    """N points (after the height filter, FPS), their features (N, 2: RRV, RCS, or (N, 0)) and cluster labels
-    (N,) in 0..L-1 (DBSCAN noise points are clusters of their own)."""
-
-    xyz: np.ndarray
-    features: np.ndarray
-    labels: np.ndarray
-    stamp_ns: int = 0
-    teacher_pose: np.ndarray | None = None  # T_odom_radar of a geometric odometry (training only)
-
-
-def farthest_point_sampling(xyz: np.ndarray, n: int, rng: np.random.Generator, backend: str = "numba"
-                            ) -> np.ndarray:
-    """Indices of n points by FPS from a random start, in FPS order (so that every prefix is an FPS sample of
-    its own size); fewer points than n: all (in FPS order), then random repeats. backend "numba" (the compiled
-    kernel) or "python" (this numpy loop, the reference)."""
-    m = len(xyz)
-    if m == 0:
-        return np.zeros(n, dtype=np.int64) if n else np.zeros(0, np.int64)
-    if m < n:  # all points, in FPS order (every prefix is an even sample), then random repeats
-        return np.concatenate([farthest_point_sampling(xyz, m, rng, backend),
-                               rng.choice(m, n - m, replace=True)]).astype(np.int64)
-    first = int(rng.integers(m))
-    if backend == "numba":
-        from super4dr_core.odometry._kernels import farthest_points
-
-        return farthest_points(np.ascontiguousarray(xyz, dtype=np.float64), n, first)
-    chosen = np.empty(n, dtype=np.int64)
-    chosen[0] = first
-    d = np.linalg.norm(xyz - xyz[chosen[0]], axis=1)
-    for k in range(1, n):
-        chosen[k] = int(np.argmax(d))
-        d = np.minimum(d, np.linalg.norm(xyz - xyz[chosen[k]], axis=1))
-    return chosen
-
-
-def prepare_scan(xyz: np.ndarray, rrv: np.ndarray | None, rcs: np.ndarray | None, config: NetworkConfig,
-                 rng: np.random.Generator, stamp_ns: int = 0) -> PreparedScan:
-    """Height filter, DBSCAN cluster labels on the raw points, FPS to config.n_points."""
-    from sklearn.cluster import DBSCAN
-
-    keep = (xyz[:, 2] >= config.min_height_m) & (xyz[:, 2] <= config.max_height_m)
-    pts = np.asarray(xyz[keep], dtype=np.float64)
-    if len(pts) == 0:
-        pts = np.zeros((1, 3))
-        keep = np.zeros(len(xyz), dtype=bool)
-    if config.use_features:
-        cols = [np.zeros(len(xyz)) if a is None else np.asarray(a, np.float64) for a in (rrv, rcs)]
-        feats = np.stack(cols, 1)[keep] if keep.any() else np.zeros((1, 2))
-        feats = feats * np.array([0.1, 0.05])  # m/s and dBsm to order 1
-    else:
-        feats = np.zeros((len(pts), 0))
-    labels = DBSCAN(eps=config.dbscan_eps_m, min_samples=config.dbscan_min_samples).fit_predict(pts)
-    noise = labels < 0
-    labels[noise] = labels.max(initial=-1) + 1 + np.arange(np.count_nonzero(noise))
-    idx = farthest_point_sampling(pts, config.n_points, rng)
-    _, dense = np.unique(labels[idx], return_inverse=True)
-    return PreparedScan(pts[idx].astype(np.float32), feats[idx].astype(np.float32), dense.astype(np.int64),
-                        stamp_ns)
-
-
-def build_target(scans: list[PreparedScan], poses: list[np.ndarray], config: NetworkConfig,
-                 rng: np.random.Generator) -> tuple[PreparedScan, np.ndarray]:
-    """The network's target from the last scans (oldest first) and their poses T_odom_scan: every scan moved
-    into the last one's frame, cluster labels kept apart per scan, config.target_points points (an equal FPS
-    prefix of every scan). Returns it and
-    the indices of its points in the scans' concatenated points (to gather their encodings). One scan: that scan
-    unchanged (the paper's scan-to-scan target)."""
-    if len(scans) == 1:
-        return scans[0], np.arange(len(scans[0].xyz))
-    from super4dr_core.geometry import invert
-
-    to_last = invert(poses[-1])
-    parts, feats, labels = [], [], []
-    offset = 0
-    for scan, pose in zip(scans, poses):
-        T = to_last @ pose
-        parts.append(scan.xyz @ T[:3, :3].T.astype(np.float32) + T[:3, 3].astype(np.float32))
-        feats.append(scan.features)
-        labels.append(scan.labels + offset)
-        offset += int(scan.labels.max(initial=-1)) + 1
-    # the first target_points / M points of every scan: scans are stored in FPS order, so each prefix is an
-    # even sample of its scan (no second FPS over the union)
-    xyz = np.concatenate(parts)
-    per = -(-config.target_points // len(scans))
-    starts = np.cumsum([0] + [len(p) for p in parts[:-1]])
-    idx = np.concatenate([start + np.arange(min(per, len(p))) for start, p in zip(starts, parts)])
-    if len(idx) < config.target_points:  # short scans: fill from the rest of the points
-        rest = np.setdiff1d(np.arange(len(xyz)), idx)
-        idx = np.concatenate([idx, rng.choice(rest if len(rest) else idx, config.target_points - len(idx))])
-    idx = idx[:config.target_points]
-    _, dense = np.unique(np.concatenate(labels)[idx], return_inverse=True)
-    target = PreparedScan(xyz[idx].astype(np.float32), np.concatenate(feats)[idx], dense.astype(np.int64),
-                          scans[-1].stamp_ns, scans[-1].teacher_pose)
-    return target, idx
+__all__ = ["RadarOdometryNet", "batch_scans", "gather_encodings", "quat_to_rotmat"]
 
 
 def gather_encodings(encodings: list[tuple[torch.Tensor, torch.Tensor | None]], idx: torch.Tensor
@@ -295,21 +154,6 @@ class CostVolume(nn.Module):
         d2 = rel.square().sum(-1)  # (B, N, K)
         proximity = -d2 / (2 * torch.exp(2 * self.log_sigma))
         return patch, proximity + self.match(cost).squeeze(-1), nbr_t, d2.min(-1).values
-
-
-def planar_kabsch(src: torch.Tensor, dst: torch.Tensor, w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Weighted Kabsch about z: R (B, 3, 3) a yaw, t (B, 3) with t_z = 0, minimising the weighted squared xy
-    distances of R src + t to dst (closed form: yaw = atan2 of the cross-covariance's skew over its trace)."""
-    w = w / w.sum(-1, keepdim=True).clamp(min=1e-12)
-    a, b = src[..., :2], dst[..., :2]
-    mu_a, mu_b = (w.unsqueeze(-1) * a).sum(1), (w.unsqueeze(-1) * b).sum(1)
-    H = torch.einsum("bn,bni,bnj->bij", w, a - mu_a.unsqueeze(1), b - mu_b.unsqueeze(1))
-    yaw = torch.atan2(H[:, 0, 1] - H[:, 1, 0], H[:, 0, 0] + H[:, 1, 1])
-    c, s = torch.cos(yaw), torch.sin(yaw)
-    one, zero = torch.ones_like(c), torch.zeros_like(c)
-    R = torch.stack([c, -s, zero, s, c, zero, zero, zero, one], -1).reshape(-1, 3, 3)
-    t2 = mu_b - (R[:, :2, :2] @ mu_a.unsqueeze(-1)).squeeze(-1)
-    return R, torch.cat([t2, zero.unsqueeze(-1)], -1)
 
 
 def quat_to_rotmat(q: torch.Tensor) -> torch.Tensor:

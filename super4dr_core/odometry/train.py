@@ -18,22 +18,15 @@ import numpy as np
 import torch
 
 from super4dr_core.errors import ConfigError
+from super4dr_core.odometry.checkpoint import build_checkpoint, read_checkpoint
+from super4dr_core.odometry.config import NetworkConfig
 from super4dr_core.odometry.losses import LossConfig, SelfSupervisedObjective
-from super4dr_core.odometry.network import (
-    NetworkConfig,
-    PreparedScan,
-    RadarOdometryNet,
-    batch_scans,
-    build_target,
-    gather_encodings,
-    prepare_scan,
-)
+from super4dr_core.odometry.network import RadarOdometryNet, batch_scans, gather_encodings
+from super4dr_core.odometry.scans import PreparedScan, build_target, prepare_scan
 
-__all__ = ["CHECKPOINT_VERSION", "Sequence", "TrainConfig", "load_checkpoint", "load_sequence", "needs_teacher_poses",
-           "save_untrained", "train"]
+__all__ = ["Sequence", "TrainConfig", "load_sequence", "needs_teacher_poses", "save_untrained", "train"]
 
 log = logging.getLogger(__name__)
-CHECKPOINT_VERSION = 1
 
 
 @dataclass
@@ -191,39 +184,6 @@ def validate_sequences(net: RadarOdometryNet, seqs: list[Sequence]) -> dict[str,
     return {"t_rel": float(np.mean(t_rel)), "r_rel": float(np.mean(r_rel))} if t_rel else {}
 
 
-def _checkpoint(net, optimizer, scheduler, config: TrainConfig, epoch: int, history: list[dict]) -> dict:
-    from super4dr_core import __version__
-    from super4dr_core.config import to_dict
-
-    return {"version": CHECKPOINT_VERSION, "super4dr_version": __version__, "state_dict": net.state_dict(),
-            "network": to_dict(config.network), "train": to_dict(config), "epoch": epoch,
-            "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "history": history}
-
-
-def _read_checkpoint(path: str | Path) -> dict:
-    """A checkpoint dict, loaded weights_only and checked; OdometryError otherwise."""
-    from super4dr_core.errors import OdometryError
-
-    try:
-        ckpt = torch.load(Path(path), map_location="cpu", weights_only=True)
-    except (OSError, RuntimeError, EOFError) as err:
-        raise OdometryError(f"cannot load model {path}: {err}") from err
-    if not isinstance(ckpt, dict) or ckpt.get("version") != CHECKPOINT_VERSION:
-        raise OdometryError(f"{path} is not a super4dr odometry checkpoint (version {CHECKPOINT_VERSION})")
-    return ckpt
-
-
-def load_checkpoint(path: str | Path) -> tuple[RadarOdometryNet, dict]:
-    """The network of a checkpoint (eval mode) and the checkpoint dict; weights_only loading."""
-    from super4dr_core.config import from_dict
-
-    ckpt = _read_checkpoint(path)
-    net = RadarOdometryNet(from_dict(NetworkConfig, ckpt["network"]))
-    net.load_state_dict(ckpt["state_dict"])
-    net.eval()
-    return net, ckpt
-
-
 def save_untrained(config: TrainConfig, out: str | Path) -> None:
     """Write the network as initialised (seeded; its learned terms at zero: a soft trimmed ICP) as a checkpoint,
     the reference of what training adds."""
@@ -232,7 +192,7 @@ def save_untrained(config: TrainConfig, out: str | Path) -> None:
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr)
     scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=config.lr_decay)
     Path(out).parent.mkdir(parents=True, exist_ok=True)
-    torch.save(_checkpoint(net, optimizer, scheduler, config, -1, []), out)
+    torch.save(build_checkpoint(net, optimizer, scheduler, config, -1, []), out)
 
 
 def train(train_seqs: list[Sequence], config: TrainConfig, out: str | Path, *, val_seqs: list[Sequence] = (),
@@ -253,7 +213,7 @@ def train(train_seqs: list[Sequence], config: TrainConfig, out: str | Path, *, v
     start = 0
     out = Path(out)
     if resume and out.exists():
-        ckpt = _read_checkpoint(out)
+        ckpt = read_checkpoint(out)
         net.load_state_dict(ckpt["state_dict"])
         optimizer.load_state_dict(ckpt["optimizer"])
         scheduler.load_state_dict(ckpt["scheduler"])
@@ -298,5 +258,5 @@ def train(train_seqs: list[Sequence], config: TrainConfig, out: str | Path, *, v
             record.update({f"val_{k}": v for k, v in validate_sequences(net, list(val_seqs)).items()})
         history.append(record)
         log.info("epoch %d: %s", epoch, record)
-        torch.save(_checkpoint(net, optimizer, scheduler, config, epoch, history), out)
+        torch.save(build_checkpoint(net, optimizer, scheduler, config, epoch, history), out)
     return history

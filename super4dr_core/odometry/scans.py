@@ -1,0 +1,110 @@
+"""The network's scan preparation in numpy (no torch): height filter, DBSCAN cluster labels, farthest point
+sampling to a fixed size, and the submap target built from the last scans (`build_target`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from super4dr_core.odometry.config import NetworkConfig
+
+__all__ = ["PreparedScan", "build_target", "farthest_point_sampling", "prepare_scan"]
+
+
+@dataclass
+class PreparedScan:
+    """N points (after the height filter, FPS), their features (N, 2: RRV, RCS, or (N, 0)) and cluster labels
+    (N,) in 0..L-1 (DBSCAN noise points are clusters of their own)."""
+
+    xyz: np.ndarray
+    features: np.ndarray
+    labels: np.ndarray
+    stamp_ns: int = 0
+    teacher_pose: np.ndarray | None = None  # T_odom_radar of a geometric odometry (training only)
+
+
+def farthest_point_sampling(xyz: np.ndarray, n: int, rng: np.random.Generator, backend: str = "numba"
+                            ) -> np.ndarray:
+    """Indices of n points by FPS from a random start, in FPS order (so that every prefix is an FPS sample of
+    its own size); fewer points than n: all (in FPS order), then random repeats. backend "numba" (the compiled
+    kernel) or "python" (this numpy loop, the reference)."""
+    m = len(xyz)
+    if m == 0:
+        return np.zeros(n, dtype=np.int64) if n else np.zeros(0, np.int64)
+    if m < n:  # all points, in FPS order (every prefix is an even sample), then random repeats
+        return np.concatenate([farthest_point_sampling(xyz, m, rng, backend),
+                               rng.choice(m, n - m, replace=True)]).astype(np.int64)
+    first = int(rng.integers(m))
+    if backend == "numba":
+        from super4dr_core.odometry._kernels import farthest_points
+
+        return farthest_points(np.ascontiguousarray(xyz, dtype=np.float64), n, first)
+    chosen = np.empty(n, dtype=np.int64)
+    chosen[0] = first
+    d = np.linalg.norm(xyz - xyz[chosen[0]], axis=1)
+    for k in range(1, n):
+        chosen[k] = int(np.argmax(d))
+        d = np.minimum(d, np.linalg.norm(xyz - xyz[chosen[k]], axis=1))
+    return chosen
+
+
+def prepare_scan(xyz: np.ndarray, rrv: np.ndarray | None, rcs: np.ndarray | None, config: NetworkConfig,
+                 rng: np.random.Generator, stamp_ns: int = 0) -> PreparedScan:
+    """Height filter, DBSCAN cluster labels on the raw points, FPS to config.n_points."""
+    from sklearn.cluster import DBSCAN
+
+    keep = (xyz[:, 2] >= config.min_height_m) & (xyz[:, 2] <= config.max_height_m)
+    pts = np.asarray(xyz[keep], dtype=np.float64)
+    if len(pts) == 0:
+        pts = np.zeros((1, 3))
+        keep = np.zeros(len(xyz), dtype=bool)
+    if config.use_features:
+        cols = [np.zeros(len(xyz)) if a is None else np.asarray(a, np.float64) for a in (rrv, rcs)]
+        feats = np.stack(cols, 1)[keep] if keep.any() else np.zeros((1, 2))
+        feats = feats * np.array([0.1, 0.05])  # m/s and dBsm to order 1
+    else:
+        feats = np.zeros((len(pts), 0))
+    labels = DBSCAN(eps=config.dbscan_eps_m, min_samples=config.dbscan_min_samples).fit_predict(pts)
+    noise = labels < 0
+    labels[noise] = labels.max(initial=-1) + 1 + np.arange(np.count_nonzero(noise))
+    idx = farthest_point_sampling(pts, config.n_points, rng)
+    _, dense = np.unique(labels[idx], return_inverse=True)
+    return PreparedScan(pts[idx].astype(np.float32), feats[idx].astype(np.float32), dense.astype(np.int64),
+                        stamp_ns)
+
+
+def build_target(scans: list[PreparedScan], poses: list[np.ndarray], config: NetworkConfig,
+                 rng: np.random.Generator) -> tuple[PreparedScan, np.ndarray]:
+    """The network's target from the last scans (oldest first) and their poses T_odom_scan: every scan moved
+    into the last one's frame, cluster labels kept apart per scan, config.target_points points (an equal FPS
+    prefix of every scan). Returns it and
+    the indices of its points in the scans' concatenated points (to gather their encodings). One scan: that scan
+    unchanged (the paper's scan-to-scan target)."""
+    if len(scans) == 1:
+        return scans[0], np.arange(len(scans[0].xyz))
+    from super4dr_core.geometry import invert
+
+    to_last = invert(poses[-1])
+    parts, feats, labels = [], [], []
+    offset = 0
+    for scan, pose in zip(scans, poses):
+        T = to_last @ pose
+        parts.append(scan.xyz @ T[:3, :3].T.astype(np.float32) + T[:3, 3].astype(np.float32))
+        feats.append(scan.features)
+        labels.append(scan.labels + offset)
+        offset += int(scan.labels.max(initial=-1)) + 1
+    # the first target_points / M points of every scan: scans are stored in FPS order, so each prefix is an
+    # even sample of its scan (no second FPS over the union)
+    xyz = np.concatenate(parts)
+    per = -(-config.target_points // len(scans))
+    starts = np.cumsum([0] + [len(p) for p in parts[:-1]])
+    idx = np.concatenate([start + np.arange(min(per, len(p))) for start, p in zip(starts, parts)])
+    if len(idx) < config.target_points:  # short scans: fill from the rest of the points
+        rest = np.setdiff1d(np.arange(len(xyz)), idx)
+        idx = np.concatenate([idx, rng.choice(rest if len(rest) else idx, config.target_points - len(idx))])
+    idx = idx[:config.target_points]
+    _, dense = np.unique(np.concatenate(labels)[idx], return_inverse=True)
+    target = PreparedScan(xyz[idx].astype(np.float32), np.concatenate(feats)[idx], dense.astype(np.int64),
+                          scans[-1].stamp_ns, scans[-1].teacher_pose)
+    return target, idx
