@@ -11,6 +11,7 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -23,11 +24,21 @@ class NodeNotReady(RuntimeError):
     """A node process exited, or did not log that it is ready, within the bound."""
 
 
+def _die_with_parent() -> None:
+    """In the child before exec (Linux): SIGTERM when the parent dies, so that a killed demo or test (a timeout's
+    SIGKILL runs no cleanup) leaves no node behind on the ROS domain."""
+    import ctypes
+
+    PR_SET_PDEATHSIG = 1
+    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
 def start(cmd: list[str], log_path: str | Path, env: dict[str, str] | None = None) -> subprocess.Popen:
-    """Start `cmd` in its own process group, stdout and stderr to `log_path`."""
+    """Start `cmd` in its own process group, stdout and stderr to `log_path`; on Linux it is ended when this
+    process dies."""
     log = open(log_path, "wb")  # noqa: SIM115 (the child keeps it; closed with the process)
     return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env if env is not None else dict(os.environ),
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=_die_with_parent if sys.platform == "linux" else None)
 
 
 def stop(proc: subprocess.Popen | None, timeout_s: float = 20.0) -> int | None:
