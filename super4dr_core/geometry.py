@@ -65,6 +65,16 @@ def rotation_angle_rad(R: np.ndarray) -> float:
     return float(np.arctan2(sin, cos))
 
 
+def adjoint(T: np.ndarray) -> np.ndarray:
+    """Adjoint (6, 6) of a pose for twists ordered (translation, rotation): a perturbation xi in the frame of T
+    is Ad(T) xi in the parent frame (T exp(xi) = exp(Ad(T) xi) T); covariances move as Ad P Ad^T."""
+    R, t = T[:3, :3], T[:3, 3]
+    skew = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+    A = np.zeros((6, 6))
+    A[:3, :3], A[:3, 3:], A[3:, 3:] = R, skew @ R, R
+    return A
+
+
 def with_yaw_of(R_tilt: np.ndarray, R_yaw: np.ndarray) -> np.ndarray:
     """The rotation with the yaw (about z) of R_yaw and the pitch and roll of R_tilt (ZYX Euler angles): e.g. a
     planar estimator's heading change combined with a 3-D registration's tilt."""

@@ -13,20 +13,13 @@ from std_srvs.srv import Trigger
 
 from msg_adapters import build_odometry, xyz_to_pointcloud2
 from super4dr_core.errors import Super4DRError
-from super4dr_core.geometry import invert
+from super4dr_core.geometry import adjoint, invert
 from super4dr_core.pipeline import OdometryPipeline
 from super4dr_core.warmup import warm_up
 from super4dr_ros.config import OdomNodeConfig
 from super4dr_ros.node_common import decode_scan, input_qos, spin_node
 from super4dr_ros.params import declare_config
 from super4dr_ros.procs import READY
-
-
-def _rotate_covariance(cov: np.ndarray, R: np.ndarray) -> np.ndarray:
-    A = np.zeros((6, 6))
-    A[:3, :3] = R
-    A[3:, 3:] = R
-    return A @ cov @ A.T
 
 
 class OdomNode(Node):
@@ -82,12 +75,17 @@ class OdomNode(Node):
             self.get_logger().warning("time went backwards (looped bag?): odometry reset")
         if step.status in ("skipped", "motion_model"):
             self.get_logger().warning(f"scan at {scan.stamp_ns * 1e-9:.3f} s: {step.message}")
-        self.publish_odometry(step.stamp_ns, T_odom_base, step.covariance)
+        self.publish_odometry(step.stamp_ns, T_odom_base, step.covariance, step.twist_covariance)
         self.pipeline.integrate(T_odom_base, step)  # after publishing: the map is not on the latency path
 
-    def publish_odometry(self, stamp_ns: int, T_odom_base: np.ndarray, cov_radar: np.ndarray) -> None:
+    def publish_odometry(self, stamp_ns: int, T_odom_base: np.ndarray, cov_radar: np.ndarray,
+                         twist_cov_radar: np.ndarray | None = None) -> None:
         frames = self.config.frames
-        cov = _rotate_covariance(cov_radar, self.pipeline.T_base_radar[:3, :3])
+        # the core's covariances are of the radar's pose (odom = the first radar frame) and its twist; the
+        # message's are of base_link in odom (= the first base frame): both move by the mount's adjoint
+        Ad = adjoint(self.pipeline.T_base_radar)
+        cov = Ad @ cov_radar @ Ad.T
+        twist_cov = None if twist_cov_radar is None else Ad @ twist_cov_radar @ Ad.T
         lin = ang = None
         stamps, poses = self.pipeline.stamps_ns, self.pipeline.poses
         if len(stamps) >= 2 and stamps[-1] > stamps[-2]:  # twist from the previous pose, in the child frame
@@ -96,7 +94,8 @@ class OdomNode(Node):
             lin = delta[:3, 3] / dt
             ang = Rotation.from_matrix(delta[:3, :3]).as_rotvec() / dt
         msg = build_odometry(T_odom_base, stamp_ns, frames.odom, frames.base, pose_covariance=cov,
-                             linear_velocity=lin, angular_velocity=ang)
+                             linear_velocity=lin, angular_velocity=ang,
+                             twist_covariance=twist_cov if lin is not None else None)
         self.odom_pub.publish(msg)
         pose = PoseStamped()
         pose.header, pose.pose = msg.header, msg.pose.pose

@@ -13,7 +13,9 @@ sys.path.insert(0, str(ROOT))
 
 from super4dr_ros.loopback import apply_loopback_env  # noqa: E402
 
-TEST_DOMAIN_ID = 77
+# a fixed private domain; SUPER4DR_TEST_DOMAIN_ID gives a second suite run on this host its own (the graphs of two
+# runs on one domain mix: each would see the other's nodes and messages)
+TEST_DOMAIN_ID = int(os.environ.get("SUPER4DR_TEST_DOMAIN_ID", "77"))
 apply_loopback_env(TEST_DOMAIN_ID)  # before anything imports rclpy
 os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
 

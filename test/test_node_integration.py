@@ -60,7 +60,12 @@ def test_replayed_vod_bag_matches_offline_cli(vod_bag, tmp_path, ros_probe):
 
     msg0 = odoms[0]
     assert msg0.header.frame_id == "odom" and msg0.child_frame_id == "base_link"
-    assert np.asarray(msg0.pose.covariance).reshape(6, 6).trace() >= 0
+    for msg in (msg0, odoms[-1]):  # a covariance a filter can use: positive definite, growing; twist filled
+        assert np.linalg.eigvalsh(np.asarray(msg.pose.covariance).reshape(6, 6)).min() > 0
+    assert np.trace(np.asarray(odoms[-1].pose.covariance).reshape(6, 6)) > \
+        np.trace(np.asarray(msg0.pose.covariance).reshape(6, 6))
+    assert msg0.twist.covariance[0] == -1.0  # the first scan has no twist: "not estimated"
+    assert np.linalg.eigvalsh(np.asarray(odoms[-1].twist.covariance).reshape(6, 6)).min() > 0
     stamps, poses = zip(*(odometry_to_pose(m) for m in odoms))
     online = Trajectory(np.asarray(stamps), np.asarray(poses))
 

@@ -147,3 +147,53 @@ def test_motion_prior_needs_six_positive_values():
     assert from_dict(RegistrationConfig, {"motion_prior_std": []}).motion_prior_std == ()
     with pytest.raises(ConfigError, match="motion_prior_std"):
         from_dict(RegistrationConfig, {"motion_prior_std": [1.0, 2.0]})
+
+
+@pytest.mark.parametrize("mode", ["geometric", "learned, refined", "learned alone"])
+def test_covariance_is_positive_definite_and_grows_most_on_motion_model_steps(mode, tmp_path):
+    """In every mode: each pose covariance positive definite and never shrinking; a skipped scan (motion model)
+    adds more than a registered one; the twist covariance filled from the second scan on."""
+    config = {}
+    if mode != "geometric":
+        from super4dr_core.config import from_dict as cfg
+        from super4dr_core.odometry.train import TrainConfig, save_untrained
+
+        save_untrained(cfg(TrainConfig, {"network": {"n_points": 48, "width": 8, "k_small": 4, "k_large": 8,
+                                                     "k_cost": 6, "k_patch": 4}}), tmp_path / "net.pt")
+        config = {"model": {"path": str(tmp_path / "net.pt"), "refine": mode == "learned, refined"}}
+    from super4dr_core.config import from_dict
+
+    scans, _ = synthetic.scans(24)
+    scans[15] = RadarScan(stamp_ns=scans[15].stamp_ns, frame_id="radar", xyz=np.zeros((2, 3)) + 5)
+    odo = RadarOdometry(from_dict(OdometryConfig, config))
+    traces, statuses = [], []
+    for k, s in enumerate(scans):
+        odo.register_scan(s)
+        step = odo.last_step
+        assert np.linalg.eigvalsh(step.covariance).min() > 0, (k, step.status)
+        assert (step.twist_covariance is None) == (k == 0)
+        if k:
+            assert np.linalg.eigvalsh(step.twist_covariance).min() > 0, (k, step.status)
+        traces.append(np.trace(step.covariance))
+        statuses.append(step.status)
+    growth = np.diff(traces)
+    assert (growth > 0).all()
+    if mode != "learned alone":  # the sparse scan is skipped: the motion model's step is the least certain
+        assert statuses[15] == "skipped"
+        assert growth[14] > 3 * np.median(growth), (growth[14], np.median(growth))
+
+
+def test_step_covariance_moves_to_odom_by_the_adjoint():
+    """A step error in the new radar frame (T exp(eta)) is the left perturbation Ad(T) eta in odom: the Monte
+    Carlo covariance of the latter matches Ad Q Ad^T."""
+    from scipy.spatial.transform import Rotation
+
+    from super4dr_core.geometry import adjoint, make_pose, se3_exp, se3_log
+
+    rng = np.random.default_rng(0)
+    T = make_pose(Rotation.from_euler("ZYX", [0.7, 0.1, -0.2]).as_matrix(), [12.0, -5.0, 1.0])
+    Q = np.diag([0.02, 0.01, 0.005, 0.002, 0.001, 0.003]) ** 2
+    eta = rng.multivariate_normal(np.zeros(6), Q, 20000)
+    eps = np.array([se3_log(T @ se3_exp(e) @ invert(T)) for e in eta])
+    expected = adjoint(T) @ Q @ adjoint(T).T
+    np.testing.assert_allclose(np.cov(eps.T), expected, atol=0.05 * np.abs(expected).max())

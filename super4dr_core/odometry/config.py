@@ -47,6 +47,9 @@ class RegistrationConfig:
     # yaw (deg) in its own frame: fused with the registration by covariance, so directions the scan leaves
     # unconstrained (height, pitch and roll under a narrow vertical field of view) follow the guess; () = off
     motion_prior_std: tuple[float, ...] = (1.0, 1.0, 0.03, 0.3, 0.3, 3.0)
+    # uncertainty a step carried by the constant-velocity model adds (skipped scans, failed registrations): std
+    # of x y z (m/s) roll pitch yaw (deg/s) of the velocity, times the time since the last scan (>= 0.1 s)
+    motion_model_std: tuple[float, ...] = (1.0, 1.0, 0.3, 2.0, 2.0, 5.0)
 
     def validate(self) -> None:
         if self.max_iterations < 1 or self.local_map_scans < 1:
@@ -58,6 +61,9 @@ class RegistrationConfig:
         if len(self.motion_prior_std) not in (0, 6) or any(v <= 0 for v in self.motion_prior_std):
             raise ConfigError("registration.motion_prior_std needs 6 positive values (x y z m, roll pitch yaw "
                               f"deg) or none, got {self.motion_prior_std}")
+        if len(self.motion_model_std) != 6 or any(v <= 0 for v in self.motion_model_std):
+            raise ConfigError("registration.motion_model_std needs 6 positive values (x y z m/s, roll pitch yaw "
+                              f"deg/s), got {self.motion_model_std}")
 
 
 @dataclass
@@ -90,6 +96,14 @@ class ModelConfig:
     refine: bool = True
     rotation: Literal["network", "registration"] = "network"
     threads: int = 1  # torch threads at inference: one is fastest for a 256-point pair (0: torch's default)
+    # per-step uncertainty of the network alone (`refine: false`), std of x y z (m) roll pitch yaw (deg): the pose
+    # covariance grows by it at every scan
+    step_std: tuple[float, ...] = (0.05, 0.05, 0.05, 0.1, 0.1, 0.2)
+
+    def validate(self) -> None:
+        if len(self.step_std) != 6 or any(v <= 0 for v in self.step_std):
+            raise ConfigError(f"model.step_std needs 6 positive values (x y z m, roll pitch yaw deg), got "
+                              f"{self.step_std}")
 
 
 @dataclass

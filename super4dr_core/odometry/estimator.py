@@ -8,6 +8,7 @@ from typing import Literal
 import numpy as np
 
 from super4dr_core.geometry import (
+    adjoint,
     invert,
     orthonormalized,
     rotation_angle_rad,
@@ -20,6 +21,13 @@ from super4dr_core.odometry.config import OdometryConfig
 from super4dr_core.odometry.doppler import EgoVelocity, dynamic_mask, estimate_ego_velocity
 from super4dr_core.odometry.geometric import AdaptiveThreshold, LocalMap, preprocess_mask, register_points
 from super4dr_core.types import RadarScan
+
+
+def covariance_floor() -> np.ndarray:
+    """The covariance of the first pose, the origin of odom by definition: (1 mm)^2 and (1 mrad)^2, so that every
+    published covariance is positive definite (an all-zero one reads as a perfect pose to a filter)."""
+    return np.eye(6) * 1e-6
+
 
 Status = Literal["initialized", "registered", "motion_model", "skipped", "reset", "learned"]
 
@@ -35,7 +43,10 @@ class OdometryStep:
     correspondences: int = 0
     points_radar: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     ego_velocity: EgoVelocity | None = None
+    # pose covariance (6, 6): a left perturbation (t, rotation vector) of T_odom_radar in odom, positive definite
     covariance: np.ndarray = field(default_factory=lambda: np.zeros((6, 6)))
+    # twist covariance (6, 6) of the step's velocity in the radar frame (per s^2); None for the first scan
+    twist_covariance: np.ndarray | None = None
     time_reset: bool = False
 
 
@@ -60,7 +71,7 @@ class RadarOdometry:
         self.threshold = AdaptiveThreshold(self.config.registration)
         self.poses: list[np.ndarray] = []
         self.stamps_ns: list[int] = []
-        self.covariance = np.zeros((6, 6))
+        self.covariance = covariance_floor()
         self._velocity_twist = np.zeros(6)  # per second, (t, rotvec) of T_prev_curr
         self._rejections = 0  # Doppler velocities rejected in a row
         self._doppler: tuple[int, np.ndarray] | None = None  # (stamp, velocity) of the last accepted one
@@ -76,8 +87,19 @@ class RadarOdometry:
         dt = (stamp_ns - self.stamps_ns[-1]) * 1e-9 if self.stamps_ns else 0.0
         return se3_exp(self._velocity_twist * dt), dt
 
-    def _commit(self, step: OdometryStep, dt: float) -> np.ndarray:
+    def _commit(self, step: OdometryStep, dt: float, cov_step: np.ndarray) -> np.ndarray:
+        """Append the step's pose; the pose covariance grows by the step's uncertainty `cov_step` (in the new
+        radar frame: the registration fused with the motion prior, the motion model, the network), transported
+        to odom by the adjoint of the new pose."""
         step.T_odom_radar = orthonormalized(step.T_odom_radar)
+        if not self.poses:
+            self.covariance = covariance_floor()
+        else:
+            Ad = adjoint(step.T_odom_radar)
+            self.covariance = self.covariance + Ad @ cov_step @ Ad.T
+            if dt > 0:  # the step's uncertainty over its duration: the twist's, in the radar frame
+                step.twist_covariance = cov_step / (dt * dt)
+        step.covariance = self.covariance.copy()
         if self.poses and dt > 0:
             self._velocity_twist = se3_log(invert(self.poses[-1]) @ step.T_odom_radar) / dt
         self.poses.append(step.T_odom_radar)
@@ -85,25 +107,24 @@ class RadarOdometry:
         self.last_step = step
         return step.T_odom_radar
 
-    def _fuse_motion_prior(self, T_pred: np.ndarray, T_reg: np.ndarray, cov_odom: np.ndarray) -> np.ndarray:
+    def _fuse_motion_prior(self, T_pred: np.ndarray, T_reg: np.ndarray, cov_odom: np.ndarray
+                           ) -> tuple[np.ndarray, np.ndarray]:
         """Fuse the registered pose with the constant-velocity guess by covariance, in the platform frame.
 
         The registration covariance is of a left perturbation in odom; Ad(T^-1) takes it to the platform frame,
-        where the prior is diagonal. Returns T_pred exp(K eps), eps = log(T_pred^-1 T_reg), K = P (P + C)^-1.
+        where the prior is diagonal. Returns T_pred exp(K eps), eps = log(T_pred^-1 T_reg), K = P (P + C)^-1,
+        and the fused covariance (I - K) P of the step, in the platform frame.
         """
+        Ad = adjoint(invert(T_reg))
+        cov = Ad @ cov_odom @ Ad.T
         std = self.config.registration.motion_prior_std
         if not std:
-            return T_reg
-        prior = np.diag(np.square(np.concatenate([std[:3], np.radians(std[3:])])))
-        Ti = invert(T_reg)
-        R, t = Ti[:3, :3], Ti[:3, 3]
-        skew = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
-        Ad = np.zeros((6, 6))
-        Ad[:3, :3], Ad[:3, 3:], Ad[3:, 3:] = R, skew @ R, R
-        cov = Ad @ cov_odom @ Ad.T
+            return T_reg, cov
+        prior = self._step_covariance(std, 1.0)
         eps = se3_log(invert(T_pred) @ T_reg)
         K = prior @ np.linalg.inv(prior + cov + 1e-12 * np.eye(6))
-        return T_pred @ se3_exp(K @ eps)
+        fused = (np.eye(6) - K) @ prior
+        return T_pred @ se3_exp(K @ eps), 0.5 * (fused + fused.T)
 
     def _fuse_doppler(self, T: np.ndarray, cov_reg_odom: np.ndarray, ego: EgoVelocity, dt: float
                       ) -> tuple[np.ndarray, str]:
@@ -161,6 +182,15 @@ class RadarOdometry:
             self._doppler = (stamp_ns, ego.velocity_mps.copy())
         return ego
 
+    @staticmethod
+    def _step_covariance(std: tuple[float, ...], scale: float) -> np.ndarray:
+        """Diagonal covariance of x y z (m) roll pitch yaw (deg) standard deviations times `scale`."""
+        return np.diag(np.square(np.concatenate([std[:3], np.radians(std[3:])]) * scale))
+
+    def _motion_model_covariance(self, dt: float) -> np.ndarray:
+        """A step carried by the motion model: its velocity uncertainty over dt (at least one nominal scan)."""
+        return self._step_covariance(self.config.registration.motion_model_std, max(dt, 0.1))
+
     def register_scan(self, scan: RadarScan) -> np.ndarray:
         """Estimate T_odom_radar (4, 4) at `scan.stamp_ns`."""
         cfg = self.config
@@ -186,17 +216,17 @@ class RadarOdometry:
         T_pred = self.last_pose @ delta_pred
         base = dict(stamp_ns=scan.stamp_ns, ego_velocity=ego, time_reset=time_reset)
         if self.learned is not None and not cfg.model.refine:
-            return self._commit(OdometryStep(T_odom_radar=T_pred, status="learned", points_radar=xyz,
-                                             covariance=self.covariance.copy(), **base), dt)
+            return self._commit(OdometryStep(T_odom_radar=T_pred, status="learned", points_radar=xyz, **base), dt,
+                                cov_step=self._step_covariance(cfg.model.step_std, 1.0))
 
         if len(xyz) < cfg.preprocess.min_points:
             msg = f"{len(xyz)} usable points < {cfg.preprocess.min_points}: skipped, pose from the motion model"
-            return self._commit(OdometryStep(T_odom_radar=T_pred, status="skipped", message=msg,
-                                             covariance=self.covariance.copy(), **base), dt)
+            return self._commit(OdometryStep(T_odom_radar=T_pred, status="skipped", message=msg, **base), dt,
+                                cov_step=self._motion_model_covariance(dt))
         if not self.poses or len(self.local_map) == 0:
             self.local_map.add(transform_points(T_pred, xyz))
-            return self._commit(OdometryStep(T_odom_radar=T_pred, status="initialized", points_radar=xyz,
-                                             covariance=self.covariance.copy(), **base), dt)
+            return self._commit(OdometryStep(T_odom_radar=T_pred, status="initialized", points_radar=xyz, **base),
+                                dt, cov_step=self._motion_model_covariance(dt))
 
         reg_cfg = cfg.registration
         result = register_points(
@@ -210,9 +240,9 @@ class RadarOdometry:
                    else f"rotated {deviation_deg:.0f} deg from the guess")
             msg = f"registration failed ({why}): pose from the motion model"
             return self._commit(OdometryStep(T_odom_radar=T_pred, status="motion_model", message=msg,
-                                             correspondences=result.correspondences,
-                                             covariance=self.covariance.copy(), **base), dt)
-        T = self._fuse_motion_prior(T_pred, result.T, result.covariance)
+                                             correspondences=result.correspondences, **base), dt,
+                                cov_step=self._motion_model_covariance(dt))
+        T, cov_step = self._fuse_motion_prior(T_pred, result.T, result.covariance)
         if self.learned is not None and cfg.model.rotation == "network":
             # the step's yaw from the network, its roll and pitch (and the translation) from the registration: the
             # planar network observes no tilt, which would otherwise stay at its first value
@@ -223,7 +253,6 @@ class RadarOdometry:
             T, message = self._fuse_doppler(T, result.covariance[:3, :3], ego, dt)
         self.threshold.update(invert(T_pred) @ T, float(np.median(np.linalg.norm(xyz, axis=1))))
         self.local_map.add(transform_points(T, xyz))
-        self.covariance = self.covariance + result.covariance
         return self._commit(OdometryStep(T_odom_radar=T, status="registered", message=message,
-                                         correspondences=result.correspondences, points_radar=xyz,
-                                         covariance=self.covariance.copy(), **base), dt)
+                                         correspondences=result.correspondences, points_radar=xyz, **base), dt,
+                            cov_step=cov_step)
