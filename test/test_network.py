@@ -107,6 +107,68 @@ def test_untrained_network_registers_a_moved_scan():
         assert float(np.linalg.norm(exact.t[0].numpy() - T[:3, 3])) < 0.01
 
 
+# the parameter groups the pose depends on (the regression heads are off by default: nothing depends on them)
+POSE_GROUPS = ("conv_small", "conv_large", "clusters", "cost.cost", "cost.w_cost", "cost.w_patch", "cost.match",
+               "cost.log_sigma", "confidence", "log_sigma_confidence", "gru")
+
+
+def _consecutive_scans(cfg):
+    """Two consecutive simulated scans (other points, noise) as (source = the second, target = the first) and
+    the true step T_first_second."""
+    scans, poses = simple_world.scans(2, seed=5)
+    rng = np.random.default_rng(5)
+    tgt, src = (prepare_scan(s.xyz, None, None, cfg, rng) for s in scans)
+    return batch_scans([src]), batch_scans([tgt]), np.linalg.inv(poses[0]) @ poses[1]
+
+
+def _group_gradients(net, loss) -> dict[str, float]:
+    net.zero_grad()
+    loss.backward()
+    norms: dict[str, float] = {}
+    for name, p in net.named_parameters():
+        group = next((g for g in POSE_GROUPS if name.startswith(g + ".") or name == g), name.split(".")[0])
+        norms[group] = norms.get(group, 0.0) + (0.0 if p.grad is None else float(p.grad.norm()))
+    return norms
+
+
+@pytest.mark.parametrize("term", ["cd", "co", "tg", "ga"])
+def test_every_pose_parameter_group_gets_a_gradient_from_the_first_step(term):
+    """Untrained, each pose loss reaches every parameter group the pose depends on (no all-zero gating); the
+    GRU through the second step's confidence. L_fc reaches the encoder (the features it contrasts)."""
+    from super4dr_core.odometry.losses import LossConfig, SelfSupervisedObjective
+
+    torch.manual_seed(0)
+    cfg = NetworkConfig()
+    net = RadarOdometryNet(cfg)
+    src, tgt, T = _consecutive_scans(cfg)
+    first = net(src, tgt)
+    out = net(src, tgt, first.hidden)
+    only = {k: k == term for k in ("cd", "co", "tg", "ga", "fc", "cm")}
+    teacher = (torch.as_tensor(T[None, :3, :3], dtype=torch.float32),
+               torch.as_tensor(T[None, :3, 3], dtype=torch.float32))
+    objective = SelfSupervisedObjective(LossConfig(**only, teacher="odometry"))
+    if term == "tg":  # the teacher is used where it aligns better than the prediction: move the prediction off
+        out.t.data += torch.tensor([[0.3, 0.0, 0.0]])
+    loss, _ = objective.pair(out.R, out.t, src[0], tgt[0], out.features_source, out.features_target, src[2], tgt[2],
+                             teacher)
+    norms = _group_gradients(net, loss)
+    missing = [g for g in POSE_GROUPS if norms.get(g, 0.0) == 0.0]
+    assert not missing, (term, norms)
+
+
+def test_feature_contrast_reaches_the_encoder():
+    from super4dr_core.odometry.losses import feature_contrast_loss, transform
+
+    torch.manual_seed(0)
+    cfg = NetworkConfig()
+    net = RadarOdometryNet(cfg)
+    src, tgt, _ = _consecutive_scans(cfg)
+    out = net(src, tgt)
+    norms = _group_gradients(net, feature_contrast_loss(transform(out.R, out.t, src[0]), tgt[0],
+                                                        out.features_source, out.features_target))
+    assert norms["conv_small"] > 0 and norms["conv_large"] > 0, norms
+
+
 def test_planar_kabsch_and_its_gradient():
     from super4dr_core.odometry.kabsch import planar_kabsch
 
@@ -169,6 +231,21 @@ def test_training_writes_a_weights_only_checkpoint_and_resumes(tiny_checkpoint):
     more = from_dict(TrainConfig, {"epochs": 2, "batch_size": 4, "network": TINY})
     resumed = train([load_sequence(tmp / "rec", more.network, gt_topic=None)], more, tmp / "ckpt.pt", resume=True)
     assert [h["epoch"] for h in resumed] == [0, 1]
+
+
+def test_trained_checkpoint_moved_from_its_initialisation_on_held_out_data(tiny_checkpoint, tmp_path):
+    """Training changes what the network does on a sequence it never saw (seed 4; trained on seed 3): its steps
+    differ from those of its own initialisation (same seed, same config) by more than rounding."""
+    from super4dr_core.odometry.train import infer_sequence
+
+    tmp, cfg, _ = tiny_checkpoint
+    save_untrained(cfg, tmp_path / "init.pt")
+    simple_world.record(tmp_path / "held_out", 30, seed=4, movers=0)
+    seq = load_sequence(tmp_path / "held_out", cfg.network, gt_topic=None)
+    trained = infer_sequence(load_checkpoint(tmp / "ckpt.pt")[0], seq.scans)
+    initial = infer_sequence(load_checkpoint(tmp_path / "init.pt")[0], seq.scans)
+    gap = np.abs(trained[:, :3, 3] - initial[:, :3, 3]).max()
+    assert gap > 1e-3, gap
 
 
 def test_learned_estimator_in_radar_odometry(tiny_checkpoint):

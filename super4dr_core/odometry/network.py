@@ -11,8 +11,9 @@ over time, per-point confidence W = softmax(Conv(F, M, GRU state)) (Eq. 5).
 Beyond the paper, the pose comes from correspondences rather than from regression alone: starting from a motion
 prior (constant velocity), the source is warped, each point soft-matched among its target neighbours by the cost
 volume (match logits = -d^2 / 2 sigma^2 + a learned term), and the W-weighted Kabsch step solved (yaw and x, y
-for a ground vehicle: `planar`); `iterations` times. The learned terms start at zero, so the untrained network is
-a soft trimmed ICP and training refines its matches and weights. The quaternion and translation heads of Eq. 6
+for a ground vehicle: `planar`); `iterations` times. The learned terms start near zero (their last layers at a
+tenth of the default initialisation, so that gradients reach every layer), so the untrained network is close to a
+soft trimmed ICP and training refines its matches and weights. The quaternion and translation heads of Eq. 6
 (on sum_i W_i M_hat_i) add a residual when `residual_heads` is on (or alone with iterations = 0). Output T maps
 source points into the target frame (the odometry step T_prev_curr).
 
@@ -30,6 +31,8 @@ from torch import nn
 from super4dr_core.odometry.config import NetworkConfig
 from super4dr_core.odometry.kabsch import planar_kabsch, transform, weighted_kabsch
 from super4dr_core.odometry.scans import PreparedScan
+
+INIT_SCALE = 0.1  # the learned logit terms' last layers at a tenth of PyTorch's default initialisation
 
 __all__ = ["RadarOdometryNet", "batch_scans", "gather_encodings", "quat_to_rotmat"]
 
@@ -195,9 +198,16 @@ class RadarOdometryNet(nn.Module):
         self.log_sigma_confidence = nn.Parameter(torch.tensor(float(np.log(0.5))))
         self.rot_head = mlp([2 * c_motion, w, 4], last_act=False)
         self.trans_head = mlp([2 * c_motion, w, 3], last_act=False)
-        with torch.no_grad():  # start as a soft trimmed ICP: learned terms zero, heads at the identity
-            for head in (self.rot_head, self.trans_head, self.cost.match, self.confidence):
+        with torch.no_grad():
+            # the regression heads (a residual, off by default) start at the identity
+            for head in (self.rot_head, self.trans_head):
                 head[-1].weight.zero_()
+                head[-1].bias.zero_()
+            # the learned match and confidence terms start near zero, not at zero: the untrained network is a soft
+            # trimmed ICP, and the gradient still reaches every layer below them from the first step (a zero last
+            # layer passes none)
+            for head in (self.cost.match, self.confidence):
+                head[-1].weight.mul_(INIT_SCALE)
                 head[-1].bias.zero_()
             self.rot_head[-1].bias.copy_(torch.tensor([1.0, 0.0, 0.0, 0.0]))
 
