@@ -169,6 +169,27 @@ def test_feature_contrast_reaches_the_encoder():
     assert norms["conv_small"] > 0 and norms["conv_large"] > 0, norms
 
 
+def test_point_features_flag_movers_by_their_doppler_residual():
+    """The Doppler residual against the scan's ego velocity is near zero on static points and large on movers;
+    `index` maps each prepared point back to its scan."""
+    from super4dr_core.odometry.scans import point_features
+
+    scans, _ = simple_world.scans(1, seed=2, with_rrv=True, movers=10)
+    s = scans[0]
+    rcs = np.linspace(-10, 20, len(s.xyz))
+    feats = point_features(s.xyz, s.rrv, rcs)
+    residual = np.abs(feats[:, 0])
+    assert np.median(residual[:-10]) < 0.1 and residual[-10:].min() > 1.0  # the last 10 points are the movers
+    np.testing.assert_allclose(feats[:, 1], rcs * 0.05)
+    assert not point_features(s.xyz, None, None).any()  # xyz only: zeros, not guesses
+    cfg = NetworkConfig(use_features=True)
+    p = prepare_scan(s.xyz, s.rrv, rcs, cfg, np.random.default_rng(0))
+    np.testing.assert_allclose(p.xyz, s.xyz[p.index].astype(np.float32))
+    np.testing.assert_allclose(p.features[:, 1], feats[p.index, 1], atol=1e-6)
+    # the ego velocity is re-estimated on the height-filtered points: residuals agree to a few cm/s
+    assert np.abs(p.features[:, 0] - feats[p.index, 0]).max() < 0.05
+
+
 def test_planar_kabsch_and_its_gradient():
     from super4dr_core.odometry.kabsch import planar_kabsch
 
@@ -280,10 +301,24 @@ def test_learned_estimator_in_radar_odometry(tiny_checkpoint):
 
 
 def test_refined_learned_mode_takes_its_tilt_from_the_registration(tmp_path):
-    """The planar network gives the heading; roll and pitch come from the registration, so a pitching platform
-    is tracked about as well as by the geometric estimator, instead of keeping its first tilt."""
-    save_untrained(from_dict(TrainConfig, {"network": TINY}), tmp_path / "untrained.pt")  # a soft ICP: no training
+    """The planar network gives the heading; roll and pitch come from the registration. With a network that gets
+    the heading right (a stand-in returning the true yaw step on the prior's tilt), a pitching platform is tracked
+    as well as by the geometric estimator, instead of keeping its first tilt (the whole rotation was the
+    network's: its planar steps never change the tilt)."""
+    from super4dr_core.geometry import with_yaw_of
+
+    save_untrained(from_dict(TrainConfig, {"network": TINY}), tmp_path / "untrained.pt")
     scans, truth = simple_world.scans(100, seed=4, pitch_rate=0.01)
+    steps = [np.eye(4)] + [np.linalg.inv(a) @ b for a, b in zip(truth[:-1], truth[1:])]
+
+    class TrueHeading:
+        k = 0
+
+        def step(self, scan, prior):
+            step = prior.copy() if prior is not None else np.eye(4)
+            step[:3, :3] = with_yaw_of(step[:3, :3], steps[self.k][:3, :3])
+            self.k += 1
+            return step
 
     def pitch_deg(T):
         return np.degrees(Rotation.from_matrix(T[:3, :3]).as_euler("ZYX")[1])
@@ -292,11 +327,12 @@ def test_refined_learned_mode_takes_its_tilt_from_the_registration(tmp_path):
     errors = {}
     for name, config in (("learned", {"model": {"path": str(tmp_path / "untrained.pt")}}), ("geometric", {})):
         odo = RadarOdometry(from_dict(OdometryConfig, config))
+        if name == "learned":
+            odo.learned = TrueHeading()
         est = np.array([pitch_deg(odo.register_scan(s)) for s in scans])
         errors[name] = float(np.abs(est - true_pitch).max())
     assert np.ptp(true_pitch) > 3.0  # the platform pitches by several degrees (a frozen tilt errs by that much)
-    assert errors["learned"] < 0.6 * np.ptp(true_pitch), errors
-    assert errors["learned"] < errors["geometric"] + 1.0, errors
+    assert errors["learned"] < max(1.25 * errors["geometric"], errors["geometric"] + 0.3), errors
 
 
 def test_odometry_cli_with_a_model(tiny_checkpoint, tmp_path):

@@ -48,6 +48,7 @@ class LearnedMotion:
         self._last: np.ndarray | None = None
         self._hidden = None
         self._rng = np.random.default_rng(0)
+        self.last_confidence: np.ndarray | None = None
 
     def step(self, scan: RadarScan, prior: np.ndarray | None = None) -> np.ndarray:
         """T_prev_curr (4, 4) from the previous scan to this one, starting from `prior` (a motion guess, e.g.
@@ -77,6 +78,7 @@ class LearnedMotion:
             encoding = gather_encodings(list(encodings), torch.from_numpy(idx)[None])
             out = self.net(batch_scans([cur]), batch_scans([target]), self._hidden, guess_t, encoding)
         self._hidden = out.hidden
+        self.last_confidence = out.confidence[0].numpy()  # W of the scan's points (PreparedScan order)
         T[:3, :3] = out.R[0].double().numpy()
         T[:3, 3] = out.t[0].double().numpy()
         u, _, vt = np.linalg.svd(T[:3, :3])  # float32 -> exactly orthonormal

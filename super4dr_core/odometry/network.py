@@ -194,7 +194,9 @@ class RadarOdometryNet(nn.Module):
         c_motion = 2 * w
         self.cost = CostVolume(c_feat, w if c.use_clusters else 0, c_motion, c.k_cost, c.k_patch)
         self.gru = nn.GRUCell(c_motion, c_motion)
-        self.confidence = mlp([c_feat + 2 * c_motion, w, 1], last_act=False)
+        # Eq. 5's confidence from F and M (and the GRU state), plus the point's own features (Doppler residual,
+        # RCS) where the scans have them: cues the registration does not use
+        self.confidence = mlp([c_feat + c.feature_dim + 2 * c_motion, w, 1], last_act=False)
         self.log_sigma_confidence = nn.Parameter(torch.tensor(float(np.log(0.5))))
         self.rot_head = mlp([2 * c_motion, w, 4], last_act=False)
         self.trans_head = mlp([2 * c_motion, w, 3], last_act=False)
@@ -263,7 +265,7 @@ class RadarOdometryNet(nn.Module):
             # Eq. 5 with the GRU state of the sequence as context, plus a prior that starts the confidence like a
             # trimmed ICP (far from any target point: low)
             prior_logit = -d2 / (2 * torch.exp(2 * self.log_sigma_confidence))
-            logit_w = self.confidence(torch.cat([fs, motion, state], -1)).squeeze(-1)
+            logit_w = self.confidence(torch.cat([fs, fs_in, motion, state], -1)).squeeze(-1)
             weights = torch.softmax(logit_w + prior_logit, dim=1)
             if c.iterations == 0:
                 break

@@ -9,19 +9,20 @@ import numpy as np
 
 from super4dr_core.odometry.config import NetworkConfig
 
-__all__ = ["PreparedScan", "build_target", "farthest_point_sampling", "prepare_scan"]
+__all__ = ["PreparedScan", "build_target", "farthest_point_sampling", "point_features", "prepare_scan"]
 
 
 @dataclass
 class PreparedScan:
-    """N points (after the height filter, FPS), their features (N, 2: RRV, RCS, or (N, 0)) and cluster labels
-    (N,) in 0..L-1 (DBSCAN noise points are clusters of their own)."""
+    """N points (after the height filter, FPS), their features (N, 2: Doppler residual, RCS, or (N, 0)) and
+    cluster labels (N,) in 0..L-1 (DBSCAN noise points are clusters of their own)."""
 
     xyz: np.ndarray
     features: np.ndarray
     labels: np.ndarray
     stamp_ns: int = 0
     teacher_pose: np.ndarray | None = None  # T_odom_radar of a geometric odometry (training only)
+    index: np.ndarray | None = None  # (N,) each point's index in the scan it was prepared from
 
 
 def farthest_point_sampling(xyz: np.ndarray, n: int, rng: np.random.Generator, backend: str = "numba"
@@ -49,20 +50,39 @@ def farthest_point_sampling(xyz: np.ndarray, n: int, rng: np.random.Generator, b
     return chosen
 
 
+def point_features(xyz: np.ndarray, rrv: np.ndarray | None, rcs: np.ndarray | None) -> np.ndarray:
+    """(N, 2) features of the points no registration uses: each point's Doppler residual against the scan's ego
+    velocity (RANSAC over the scan: a static point's radial velocity is -u . v; movers, ghosts and clutter
+    deviate), in units of 2 m/s and clipped to +-5, and RCS in units of 20 dBsm. Missing fields, or a scan whose ego
+    velocity cannot be estimated, give zeros."""
+    from super4dr_core.odometry.doppler import estimate_ego_velocity
+
+    n = len(xyz)
+    residual = np.zeros(n)
+    if rrv is not None and n >= 3:
+        rrv = np.asarray(rrv, np.float64)
+        ego = estimate_ego_velocity(xyz, rrv)
+        if ego.valid:
+            u = xyz / np.maximum(np.linalg.norm(xyz, axis=1, keepdims=True), 1e-6)
+            residual = rrv + u @ ego.velocity_mps
+    power = np.zeros(n) if rcs is None else np.asarray(rcs, np.float64)
+    return np.stack([np.clip(residual * 0.5, -5.0, 5.0), power * 0.05], 1)
+
+
 def prepare_scan(xyz: np.ndarray, rrv: np.ndarray | None, rcs: np.ndarray | None, config: NetworkConfig,
                  rng: np.random.Generator, stamp_ns: int = 0) -> PreparedScan:
-    """Height filter, DBSCAN cluster labels on the raw points, FPS to config.n_points."""
+    """Height filter, DBSCAN cluster labels on the raw points, FPS to config.n_points; with
+    `config.use_features`, `point_features` (Doppler residual, RCS)."""
     from sklearn.cluster import DBSCAN
 
     keep = (xyz[:, 2] >= config.min_height_m) & (xyz[:, 2] <= config.max_height_m)
     pts = np.asarray(xyz[keep], dtype=np.float64)
+    kept = np.flatnonzero(keep)
     if len(pts) == 0:
-        pts = np.zeros((1, 3))
-        keep = np.zeros(len(xyz), dtype=bool)
+        pts, kept = np.zeros((1, 3)), np.zeros(1, np.int64)
     if config.use_features:
-        cols = [np.zeros(len(xyz)) if a is None else np.asarray(a, np.float64) for a in (rrv, rcs)]
-        feats = np.stack(cols, 1)[keep] if keep.any() else np.zeros((1, 2))
-        feats = feats * np.array([0.1, 0.05])  # m/s and dBsm to order 1
+        feats = point_features(pts, None if rrv is None else np.asarray(rrv)[kept],
+                               None if rcs is None else np.asarray(rcs)[kept]) if keep.any() else np.zeros((1, 2))
     else:
         feats = np.zeros((len(pts), 0))
     labels = DBSCAN(eps=config.dbscan_eps_m, min_samples=config.dbscan_min_samples).fit_predict(pts)
@@ -71,7 +91,7 @@ def prepare_scan(xyz: np.ndarray, rrv: np.ndarray | None, rcs: np.ndarray | None
     idx = farthest_point_sampling(pts, config.n_points, rng)
     _, dense = np.unique(labels[idx], return_inverse=True)
     return PreparedScan(pts[idx].astype(np.float32), feats[idx].astype(np.float32), dense.astype(np.int64),
-                        stamp_ns)
+                        stamp_ns, index=kept[idx])
 
 
 def build_target(scans: list[PreparedScan], poses: list[np.ndarray], config: NetworkConfig,

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,7 +25,8 @@ from super4dr_core.odometry.losses import LossConfig, SelfSupervisedObjective
 from super4dr_core.odometry.network import RadarOdometryNet, batch_scans, gather_encodings
 from super4dr_core.odometry.scans import PreparedScan, build_target, prepare_scan
 
-__all__ = ["Sequence", "TrainConfig", "load_sequence", "needs_teacher_poses", "save_untrained", "train"]
+__all__ = ["Sequence", "TrainConfig", "best_checkpoint_path", "load_sequence", "needs_teacher_poses",
+           "prepare_sequence", "save_untrained", "train"]
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +43,9 @@ class TrainConfig:
     reverse_prob: float = 0.5
     seed: int = 0
     threads: int = 0  # torch threads (0: torch's default)
+    # with validation sequences: stop after this many epochs without a better validation t_rel (0: never) and
+    # write the best epoch's checkpoint beside the last one (<out>.best.pt)
+    patience: int = 0
     network: NetworkConfig = field(default_factory=NetworkConfig)
     losses: LossConfig = field(default_factory=LossConfig)
 
@@ -56,27 +61,35 @@ class Sequence:
     gt: object | None = None  # Trajectory of the ground truth, only for validation
 
 
-def load_sequence(bag: str | Path, config: NetworkConfig, *, topic: str = "/radar/points",
-                  gt_topic: str | None = "/ground_truth/odom", seed: int = 0, teacher: bool = False) -> Sequence:
-    """Prepare every scan of a bag (height filter, DBSCAN, FPS); the ground truth when the bag has it (for
-    validation only); with `teacher`, the geometric odometry's pose of every scan (for L_tg, no labels)."""
-    from super4dr_core.io.bags import BagReader
+def prepare_sequence(name: str, scans: Iterable, config: NetworkConfig, *, gt=None, seed: int = 0,
+                     teacher: bool = False) -> Sequence:
+    """Prepare radar scans (RadarScan, in time order: height filter, DBSCAN, FPS) into a Sequence; with
+    `teacher`, the geometric odometry's pose of every scan (for L_tg and the submap targets, no labels). `gt` (a
+    Trajectory) is only for validation."""
     from super4dr_core.odometry.estimator import RadarOdometry
-    from super4dr_core.types import Trajectory
 
     rng = np.random.default_rng(seed)
     odometry = RadarOdometry() if teacher else None
-    scans = []
+    prepared = []
+    for s in scans:
+        p = prepare_scan(s.xyz, s.rrv, s.rcs, config, rng, s.stamp_ns)
+        if odometry is not None:
+            p.teacher_pose = odometry.register_scan(s)
+        prepared.append(p)
+    return Sequence(name, prepared, gt)
+
+
+def load_sequence(bag: str | Path, config: NetworkConfig, *, topic: str = "/radar/points",
+                  gt_topic: str | None = "/ground_truth/odom", seed: int = 0, teacher: bool = False) -> Sequence:
+    """`prepare_sequence` of every scan of a bag, with the bag's ground truth when it has one (validation only)."""
+    from super4dr_core.io.bags import BagReader
+    from super4dr_core.types import Trajectory
+
     with BagReader(bag) as reader:
-        for s in reader.radar_scans(topic):
-            p = prepare_scan(s.xyz, s.rrv, s.rcs, config, rng, s.stamp_ns)
-            if odometry is not None:
-                p.teacher_pose = odometry.register_scan(s)
-            scans.append(p)
         gt = None
         if gt_topic and gt_topic in {t.name for t in reader.topics()}:
             gt = Trajectory(*reader.odometry(gt_topic))
-    return Sequence(Path(bag).name, scans, gt)
+        return prepare_sequence(Path(bag).name, reader.radar_scans(topic), config, gt=gt, seed=seed, teacher=teacher)
 
 
 def needs_teacher_poses(config: TrainConfig) -> bool:
@@ -258,5 +271,19 @@ def train(train_seqs: list[Sequence], config: TrainConfig, out: str | Path, *, v
             record.update({f"val_{k}": v for k, v in validate_sequences(net, list(val_seqs)).items()})
         history.append(record)
         log.info("epoch %d: %s", epoch, record)
-        torch.save(build_checkpoint(net, optimizer, scheduler, config, epoch, history), out)
+        ckpt = build_checkpoint(net, optimizer, scheduler, config, epoch, history)
+        torch.save(ckpt, out)
+        if "val_t_rel" in record:
+            scores = [h["val_t_rel"] for h in history if "val_t_rel" in h]
+            if record["val_t_rel"] <= min(scores):
+                torch.save(ckpt, best_checkpoint_path(out))
+            elif config.patience and len(scores) - 1 - int(np.argmin(scores)) >= config.patience:
+                log.info("no better validation t_rel for %d epochs: stopping", config.patience)
+                break
     return history
+
+
+def best_checkpoint_path(out: str | Path) -> Path:
+    """Where `train` keeps the checkpoint of the epoch with the best validation t_rel."""
+    out = Path(out)
+    return out.with_name(out.stem + ".best" + out.suffix)
