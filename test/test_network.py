@@ -249,6 +249,9 @@ def test_training_writes_a_weights_only_checkpoint_and_resumes(tiny_checkpoint):
     assert ckpt["version"] == 1 and ckpt["network"]["n_points"] == 48 and ckpt["epoch"] == 0
     net, _ = load_checkpoint(tmp / "ckpt.pt")
     assert not net.training
+    from super4dr_core.odometry.train import best_checkpoint_path
+
+    assert load_checkpoint(best_checkpoint_path(tmp / "ckpt.pt"))[1]["epoch"] == 0  # validated: the best epoch kept
     more = from_dict(TrainConfig, {"epochs": 2, "batch_size": 4, "network": TINY})
     resumed = train([load_sequence(tmp / "rec", more.network, gt_topic=None)], more, tmp / "ckpt.pt", resume=True)
     assert [h["epoch"] for h in resumed] == [0, 1]
