@@ -63,8 +63,9 @@ def test_replay_optimize_and_publish_a_map_better_than_the_radar_map(recording, 
     status = ros_probe.record(DiagnosticArray, f"{NODE}/status")
     odom = start_node([exe("odom_node"), "--ros-args", "--params-file", str(recording / "extrinsics.yaml"),
                        "-p", "input.qos:=reliable", "-p", f"output.dir:={tmp_path / 'odom'}"], tmp_path / "odom.log")
-    mapper = _map_node(tmp_path, recording, "optimizer.iterations:=200")
+    mapper = None
     try:
+        mapper = _map_node(tmp_path, recording, "optimizer.iterations:=200")
         assert ros_probe.spin_until(lambda: ros_probe.node.count_publishers("/odom") > 0, 30), "odom_node not up"
         _wait_service(ros_probe, f"{NODE}/optimize")
         early = ros_probe.trigger(f"{NODE}/optimize")
@@ -91,9 +92,10 @@ def test_replay_optimize_and_publish_a_map_better_than_the_radar_map(recording, 
                                                 for m in status), 120), [state(m) for m in status[-3:]]
         assert ros_probe.spin_until(lambda: len(maps) > 0, 300), [state(m) for m in status[-3:]]
         assert ros_probe.trigger(f"{NODE}/cancel").success is False  # nothing left to cancel
-    finally:
-        assert stop(mapper) == 0, (tmp_path / "map_node.log").read_text()
+    finally:  # both stopped before anything is asserted: a node left running takes the next tests' messages
+        mapper_code = stop(mapper)
         stop(odom)
+    assert mapper_code == 0, (tmp_path / "map_node.log").read_text()
     last = {kv.key: kv.value for kv in status[-1].status[0].values}
     assert last["state"] == "done", last
     out = tmp_path / "maps" / "job_000"
