@@ -12,11 +12,38 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_
 from super4dr_core.errors import Super4DRError
 
 
-def input_qos(kind: str) -> QoSProfile:
-    """`sensor_data`: best effort, depth 5 (the sensor drivers' usual); `reliable`: reliable, depth 100 (replay)."""
+def input_qos(kind: str, latest_only: bool = False) -> QoSProfile:
+    """`sensor_data`: best effort, depth 5 (the sensor drivers' usual), depth 1 with `latest_only` (a node that
+    falls behind gets the newest message, not a queue); `reliable`: reliable, depth 100 (replay: nothing lost)."""
     if kind == "reliable":
         return QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+    if latest_only:
+        return QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST,
+                          durability=qos_profile_sensor_data.durability)
     return qos_profile_sensor_data
+
+
+class SkipCounter:
+    """Counts the messages a subscription never delivered, from the gaps in the publishers' sequence numbers
+    (rmw MessageInfo `publication_sequence_number`), per source (e.g. the cloud's frame_id: one publisher each); a
+    sequence number that goes back is a new publisher, not a gap."""
+
+    def __init__(self) -> None:
+        self._last: dict[str, int] = {}
+        self.received = 0
+        self.skipped = 0
+
+    def update(self, source: str, info: dict | None) -> int:
+        """Count one delivered message; returns how many were skipped just before it."""
+        self.received += 1
+        seq = None if info is None else info.get("publication_sequence_number")
+        if not seq:
+            return 0
+        last = self._last.get(source)
+        self._last[source] = seq
+        gap = seq - last - 1 if last is not None and seq > last else 0
+        self.skipped += gap
+        return gap
 
 
 def spin_node(make: Callable[[], Any], name: str, args: list[str] | None = None) -> None:

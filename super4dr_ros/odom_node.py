@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
@@ -17,7 +18,7 @@ from super4dr_core.geometry import adjoint, invert
 from super4dr_core.pipeline import OdometryPipeline
 from super4dr_core.warmup import warm_up
 from super4dr_ros.config import OdomNodeConfig
-from super4dr_ros.node_common import decode_scan, input_qos, spin_node
+from super4dr_ros.node_common import SkipCounter, decode_scan, input_qos, spin_node
 from super4dr_ros.params import declare_config
 from super4dr_ros.procs import READY
 
@@ -34,8 +35,14 @@ class OdomNode(Node):
         self._path.header.frame_id = self.config.frames.odom
         frames = self.config.frames
 
-        in_qos = input_qos(self.config.input.qos)
+        # best effort: depth 1, so a node that falls behind takes the newest scan (no queue, bounded latency) and
+        # counts the ones it never got (SkipCounter); reliable (replay): every scan, in order
+        self._skips = SkipCounter()
+        self._skipped_reported = 0
+        in_qos = input_qos(self.config.input.qos, latest_only=True)
         self.create_subscription(PointCloud2, "radar/points", self.on_cloud, in_qos)
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_timer(1.0, self.report_input)
         self.odom_pub = self.create_publisher(Odometry, "odom", 50)
         self.path_pub = self.create_publisher(Path, "path", 5)
         latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
@@ -61,7 +68,8 @@ class OdomNode(Node):
             f"frames {frames.odom} -> {frames.base}; {READY}"
         )
 
-    def on_cloud(self, msg: PointCloud2) -> None:
+    def on_cloud(self, msg: PointCloud2, info: dict) -> None:
+        self._skips.update(msg.header.frame_id, info)
         scan = decode_scan(self, msg, self.config.fields)
         if scan is None:
             return
@@ -111,6 +119,24 @@ class OdomNode(Node):
             tf.transform.translation.x, tf.transform.translation.y, tf.transform.translation.z = p.x, p.y, p.z
             tf.transform.rotation = q
             self.tf_broadcaster.sendTransform(tf)
+
+    def report_input(self) -> None:
+        """Once a second: the input's counts on /diagnostics, and a warning when scans were skipped in it."""
+        skips = self._skips
+        new = skips.skipped - self._skipped_reported
+        self._skipped_reported = skips.skipped
+        if new:
+            self.get_logger().warning(f"falling behind: {new} scans skipped in the last second ({new:.0f}/s), "
+                                      "processing the newest")
+        status = DiagnosticStatus(level=DiagnosticStatus.WARN if new else DiagnosticStatus.OK,
+                                  name=f"{self.get_name()}: radar input", hardware_id=self.config.frames.base,
+                                  message=f"skipping {new}/s" if new else "keeping up")
+        status.values = [KeyValue(key=k, value=str(v)) for k, v in (
+            ("received", skips.received), ("skipped", skips.skipped), ("skipped_per_s", new),
+            ("topic", self.resolve_topic_name("radar/points")), ("qos", self.config.input.qos))]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self.diagnostics_pub.publish(array)
 
     def publish_map_and_path(self) -> None:
         stamps = self.pipeline.stamps_ns

@@ -153,3 +153,39 @@ def test_replay_window_and_ros1_conversion(tmp_path, ros_probe):
     assert replay.returncode == 0, (tmp_path / "replay.log").read_text()
     assert [round(m.points[0].x) for m in got] == list(range(5, 15))  # t in [0.5, 1.5) s
     assert got[0].channels[0].name == "Doppler" and got[0].header.frame_id == "radar"
+
+
+def test_best_effort_input_takes_the_newest_scan_and_counts_the_skipped(tmp_path, ros_probe):
+    """Best-effort scans faster than the node registers them: no queue builds (depth 1: the newest scan is
+    processed), every scan is either answered or counted as skipped (on /diagnostics and in a warning)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from nav_msgs.msg import Odometry
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import PointCloud2
+
+    scans, _ = synthetic.scans(100, points=5000, with_rrv=True)
+    msgs = [scan_to_pointcloud2(s) for s in scans]
+    odoms = ros_probe.record(Odometry, "/odom")
+    diags = ros_probe.record(DiagnosticArray, "/diagnostics")
+    node = _node(tmp_path)  # input.qos: sensor_data (best effort), the default
+    pub = ros_probe.node.create_publisher(PointCloud2, "/radar/points", qos_profile_sensor_data)
+    try:
+        assert ros_probe.spin_until(lambda: pub.get_subscription_count() > 0, 20)
+        for msg in msgs[:-1]:  # at 200 Hz: faster than 5000-point scans register against a growing map
+            pub.publish(msg)
+            ros_probe.spin_until(lambda: False, 0.005)
+        ros_probe.spin_until(lambda: False, 3.0)  # the node catches up on what it has
+        pub.publish(msgs[-1])  # a last one after a pause: it arrives, and closes the count of the gap before it
+        assert ros_probe.spin_until(lambda: odoms and odoms[-1].header.stamp == msgs[-1].header.stamp, 20)
+        ros_probe.spin_until(lambda: False, 2.5)  # the next once-a-second report
+    finally:
+        stop(node)
+
+    def values(d):
+        return {kv.key: kv.value for kv in d.status[0].values}
+
+    last = values([d for d in diags if d.status and d.status[0].name.endswith("radar input")][-1])
+    received, skipped = int(last["received"]), int(last["skipped"])
+    assert received == len(odoms)
+    assert skipped > 0 and received + skipped == len(msgs), (received, skipped)
+    assert "falling behind" in (tmp_path / "node.log").read_text()
