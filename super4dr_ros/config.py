@@ -37,6 +37,8 @@ class MapNodeConfig:
     input: MapNodeInputConfig = field(default_factory=MapNodeInputConfig)
     keyframes: GatherConfig = field(default_factory=GatherConfig)
     spool_dir: str = "out/map_optimizer/spool"  # keyframes and scans land here as they arrive (resumed on restart)
+    # the spool's bound on disk: past it the oldest radar scans are deleted, then the oldest keyframes (0: none)
+    spool_max_bytes: int = 2_000_000_000
     output_dir: str = "out/map_optimizer"  # each optimization job writes <output_dir>/job_<n>/
     map_voxel_m: float = 0.3  # the radar map handed to the optimizer (as odom_node's map)
     max_keyframes: int = 0  # keyframes given to a job (evenly picked; 0: all)

@@ -48,7 +48,7 @@ class MapOptimizerNode(Node):
         super().__init__("super4dr_map_optimizer")
         self.config: MapNodeConfig = declare_config(self, MapNodeConfig)
         c = self.config
-        self.spool = KeyframeSpool(c.spool_dir, frame_id=c.frames.odom)
+        self.spool = KeyframeSpool(c.spool_dir, frame_id=c.frames.odom, max_bytes=c.spool_max_bytes)
         self.gatherer = KeyframeGatherer(self.spool, c.keyframes, c.extrinsics.T_base_radar(),
                                          c.extrinsics.T_radar_camera())
         self.intrinsics = None
@@ -157,7 +157,9 @@ class MapOptimizerNode(Node):
 
     def publish_status(self) -> None:
         g = self.gatherer.stats
-        values = {"keyframes_gathered": g.keyframes, "scans_gathered": g.scans, "dropped": g.dropped}
+        values = {"keyframes_gathered": g.keyframes, "scans_gathered": g.scans, "dropped": g.dropped,
+                  "spool_bytes": self.spool.bytes, "spool_dropped_scans": self.spool.dropped_scans,
+                  "spool_dropped_keyframes": self.spool.dropped_keyframes}
         level, state = DiagnosticStatus.OK, "idle"
         if self.job is not None:
             st = self.job.status()

@@ -88,3 +88,28 @@ def test_selector_first_image_always_counts():
     assert sel.accept(0, np.eye(4))
     assert not sel.accept(500_000_000, _pose(5.0))
     assert sel.accept(1_000_000_000, _pose(5.0))
+
+
+def test_spool_stays_under_its_bound_dropping_the_oldest_scans_first(tmp_path):
+    """Past max_bytes the oldest radar scans are deleted (the newest kept), keyframes stay whole; with no scan
+    left, the oldest keyframes go, json before image; a reopened spool resumes its size and numbering."""
+    from super4dr_core.mapping.render import Camera
+    from super4dr_core.mapping.spool import KeyframeSpool
+
+    cam = Camera(np.array([[50.0, 0, 32], [0, 50.0, 24], [0, 0, 1]]), np.eye(4), 64, 48)
+    rng = np.random.default_rng(0)
+    scan_bytes = 1000 * 12 + 128  # 1000 float32 points and the .npy header
+    spool = KeyframeSpool(tmp_path / "s", max_bytes=20 * scan_bytes)
+    for k in range(40):
+        spool.add_points(rng.normal(size=(1000, 3)))
+        if k % 10 == 0:
+            spool.add_keyframe(rng.integers(0, 255, (48, 64, 3), dtype=np.uint8), cam, k)
+        on_disk = sum(p.stat().st_size for p in (tmp_path / "s").rglob("*") if p.is_file())
+        assert on_disk <= spool.max_bytes + 1000 and abs(on_disk - spool.bytes) < 1000
+    scans = sorted(p.name for p in (tmp_path / "s" / "radar").glob("scan_*.npy"))
+    assert spool.dropped_scans > 0 and scans[-1] == "scan_000039.npy"  # the oldest went, the newest stayed
+    assert len(spool.keyframes()) == 4 and spool.dropped_keyframes == 0
+    assert all(p.with_suffix(".png").exists() for p in (tmp_path / "s" / "keyframes").glob("kf_*.json"))
+    tight = KeyframeSpool(tmp_path / "s", max_bytes=1)  # keyframes alone exceed it: all but the newest go
+    assert tight.scans == 0 and len(tight) == 1 and tight.dropped_keyframes == 3
+    assert not list((tmp_path / "s" / "keyframes").glob("kf_000000.*"))

@@ -8,7 +8,8 @@ Layout of a spool folder::
     radar/scan_000000.npy           (N, 3) float32 radar points of one scan in the world frame
 
 Every file is written under a temporary name and renamed into place, so a reader (or a node restarted after a
-crash) never sees half a keyframe. Files are not fsynced (one per scan would throttle a fast replay): a power cut
+crash) never sees half a keyframe. With `max_bytes`, the spool stays under that size: the oldest radar scans are
+deleted first, then (only if keyframes alone exceed it) the oldest keyframes, json before image. Files are not fsynced (one per scan would throttle a fast replay): a power cut
 may lose the last seconds. `KeyframeSelector` decides which images become keyframes (distance, angle or time since the last).
 """
 
@@ -77,8 +78,11 @@ class KeyframeSpool:
 
     Opening an existing spool resumes it: new keyframes and scans continue its numbering."""
 
-    def __init__(self, path: str | Path, *, frame_id: str = "odom") -> None:
+    def __init__(self, path: str | Path, *, frame_id: str = "odom", max_bytes: int = 0) -> None:
         self.path = Path(path)
+        self.max_bytes = int(max_bytes)  # 0: unbounded; see `_enforce_bound`
+        self.dropped_scans = 0
+        self.dropped_keyframes = 0
         self.kf_dir = self.path / "keyframes"
         self.radar_dir = self.path / "radar"
         try:
@@ -97,6 +101,8 @@ class KeyframeSpool:
             raise SpoolError(f"cannot open the spool {self.path}: {err}") from err
         self._n_kf = self._next_index(self.kf_dir, "kf_", ".json")
         self._n_scan = self._next_index(self.radar_dir, "scan_", ".npy")
+        self.bytes = sum(p.stat().st_size for p in self.path.rglob("*") if p.is_file())
+        self._enforce_bound()
 
     @staticmethod
     def is_spool(path: str | Path) -> bool:
@@ -138,6 +144,8 @@ class KeyframeSpool:
         except OSError as err:
             raise SpoolError(f"cannot write keyframe {i} to {self.kf_dir}: {err}") from err
         self._n_kf += 1
+        self.bytes += len(png) + len(json.dumps(meta))
+        self._enforce_bound()
         return i
 
     def add_points(self, points_world: np.ndarray) -> int:
@@ -153,7 +161,35 @@ class KeyframeSpool:
         except OSError as err:
             raise SpoolError(f"cannot write scan {i} to {self.radar_dir}: {err}") from err
         self._n_scan += 1
+        self.bytes += len(buf.getvalue())
+        self._enforce_bound()
         return i
+
+    def _enforce_bound(self) -> None:
+        """Keep the spool under `max_bytes`: the oldest radar scans go first (the map loses its oldest part, the
+        keyframes keep their images); only when no scan is left, the oldest keyframes, each by removing its json
+        (what commits it) before its image, so that none is ever half there."""
+        if not self.max_bytes or self.bytes <= self.max_bytes:
+            return
+        for p in sorted(self.radar_dir.glob("scan_*.npy")):
+            if self.bytes <= self.max_bytes:
+                return
+            self.bytes -= self._remove(p)
+            self.dropped_scans += 1
+        for meta in self._keyframe_files()[:-1]:  # the newest keyframe stays
+            if self.bytes <= self.max_bytes:
+                return
+            self.bytes -= self._remove(meta) + self._remove(meta.with_suffix(".png"))
+            self.dropped_keyframes += 1
+
+    @staticmethod
+    def _remove(path: Path) -> int:
+        try:
+            size = path.stat().st_size
+            path.unlink()
+            return size
+        except OSError:
+            return 0
 
     def _keyframe_files(self) -> list[Path]:
         return sorted(p for p in self.kf_dir.glob("kf_*.json") if p.with_suffix(".png").exists())
@@ -174,8 +210,13 @@ class KeyframeSpool:
 
         out = []
         for p in self._keyframe_files():
-            m = json.loads(p.read_text())
+            try:
+                m = json.loads(p.read_text())
+            except FileNotFoundError:  # deleted by the size bound since the listing
+                continue
             img = cv2.imread(str(p.with_suffix(".png")), cv2.IMREAD_UNCHANGED)
+            if img is None and not p.exists():
+                continue
             if img is None:
                 raise SpoolError(f"cannot read {p.with_suffix('.png')}")
             if img.ndim == 3:
@@ -191,7 +232,10 @@ class KeyframeSpool:
 
         vmap = VoxelMap(voxel_size_m, max_voxels)
         for p in sorted(self.radar_dir.glob("scan_*.npy")):
-            pts = np.load(p)
+            try:
+                pts = np.load(p)
+            except FileNotFoundError:  # deleted by the size bound since the listing
+                continue
             if len(pts):
                 vmap.add(pts.astype(np.float64), pts.mean(0).astype(np.float64))
         return vmap.points()
