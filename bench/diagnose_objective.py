@@ -35,7 +35,8 @@ def _step_error(T_est: np.ndarray, T_gt: np.ndarray) -> tuple[float, float]:
     return float(np.linalg.norm(E[:3, 3])), float(np.degrees(rotation_angle_rad(E[:3, :3])))
 
 
-def diagnose_sequence(seq, nets: dict, config, objective, rng, windows: int = 0) -> list[dict]:
+def diagnose_sequence(seq, nets: dict, config, objective, rng, windows: int = 0, target_poses: str = "teacher"
+                      ) -> list[dict]:
     """One row per (step, pose source): each term, the total and the step's error against the ground truth."""
     import torch
 
@@ -58,8 +59,8 @@ def diagnose_sequence(seq, nets: dict, config, objective, rng, windows: int = 0)
         state = {name: {"hidden": None, "prior": None, "enc": [net.encode(*f) for f in frames]}
                  for name, net in nets.items()}
         for k in range(M, W):
-            target, idx = build_target(window[k - M:k], [s.teacher_pose for s in window[k - M:k]], config.network,
-                                       rng)
+            posed = [s.teacher_pose if target_poses == "teacher" else gt[s.stamp_ns] for s in window[k - M:k]]
+            target, idx = build_target(window[k - M:k], posed, config.network, rng)
             tgt = batch_scans([target])
             idx_t = torch.as_tensor(idx)[None]
             src = frames[k]
@@ -113,6 +114,9 @@ def main() -> int:
     ap.add_argument("--model", type=Path, default=DEFAULT_MODEL, help="the trained checkpoint")
     ap.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="its training config (the objective)")
     ap.add_argument("--windows", type=int, default=0, help="windows per bag, evenly spread (0: all)")
+    ap.add_argument("--target-poses", choices=["teacher", "gt"], default="teacher",
+                    help="what poses the submap target's scans: the geometric odometry (as training does) or the "
+                         "ground truth (to tell the target's errors from the terms' own)")
     ap.add_argument("--out", type=Path, default=Path("out/bench/objective_diagnosis.json"))
     args = ap.parse_args()
 
@@ -127,7 +131,7 @@ def main() -> int:
     if not args.data.exists():
         print(f"diagnose_objective: {args.data} is absent (../shared/data): nothing to measure", file=sys.stderr)
         return 2
-    torch.set_num_threads(2)
+    torch.set_num_threads(1)
     config = load_yaml(TrainConfig, args.config)
     torch.manual_seed(config.seed)
     nets = {"untrained": RadarOdometryNet(config.network).eval(), "trained": load_checkpoint(args.model)[0]}
@@ -136,10 +140,12 @@ def main() -> int:
     with torch.no_grad():
         for bag in sorted(p for p in args.data.iterdir() if p.is_dir()):
             seq = load_sequence(bag, config.network, teacher=True)
-            rows += diagnose_sequence(seq, nets, config, objective, np.random.default_rng(0), args.windows)
+            rows += diagnose_sequence(seq, nets, config, objective, np.random.default_rng(0), args.windows,
+                                      args.target_poses)
             print(f"{bag.name}: {len(rows)} rows", flush=True)
     summary = summarize(rows)
     terms = [k for k in rows[0] if k not in ("sequence", "step", "pose", "err_t_m", "err_r_deg")]
+    print(f"target posed by: {args.target_poses}")
     print("| pose | step error t (m) / r (deg) | " + " | ".join(terms) + " | GT lower (total) |")
     print("|---|---|" + "---|" * len(terms) + "---|")
     for name, s in summary.items():
