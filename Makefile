@@ -9,7 +9,7 @@ PROJECT_SOURCES := $(shell find super4dr_core super4dr_ros msg_adapters -name '*
 	$(wildcard config/* launch/* scripts/* resource/*) setup.py setup.cfg package.xml
 DATA ?= ../shared/data/vod_radar_xyz
 
-.PHONY: setup demo test bench bench-ablation bench-loo bench-mapping-convergence bench-mapping-ablation bench-mapping-fern clean
+.PHONY: setup demo test bench bench-ablation bench-loo bench-features bench-objective bench-mapping-convergence bench-mapping-ablation bench-mapping-fern clean
 setup: $(VENV)/.project-stamp
 
 $(VENV)/.deps-stamp: requirements.txt
@@ -42,6 +42,13 @@ bench-ablation: setup  # the loss ablation (trains 7 networks, one epoch each: a
 
 bench-loo: setup  # the shipped training recipe, leave-one-out over the VoD bags (5 trainings: about 25 min)
 	$(ROSENV) && $(PY) bench/bench_odometry_loo.py --data $(DATA)
+
+bench-features: setup  # feature vs xyz-only model vs geometric on held-out simulated drives, confidence AUROC (about 40 min)
+	$(ROSENV) && $(PY) bench/bench_features.py --seconds 20 --epochs 3 --train-seeds 0 1 2 --test-seeds 10 11 --threads 1
+
+bench-objective: setup  # each loss term at the ground-truth, teacher, untrained and trained steps; the teacher's accuracy (15 min)
+	$(ROSENV) && $(PY) bench/diagnose_objective.py --windows 12 && $(PY) bench/diagnose_objective.py --windows 12 \
+		--target-poses gt --out out/bench/objective_diagnosis_gt_target.json && $(PY) bench/bench_teacher.py
 
 bench-mapping-convergence: setup  # a 50-view, 50k-gaussian run of the default 1500 iterations and a 4x longer one (39 min)
 	$(ROSENV) && $(PY) bench/bench_mapping.py --convergence --iterations 1500
