@@ -24,13 +24,26 @@ class NodeNotReady(RuntimeError):
     """A node process exited, or did not log that it is ready, within the bound."""
 
 
+def _prctl():
+    """libc's prctl, resolved once here in the parent (the child, after fork, must not import anything)."""
+    if not sys.platform.startswith("linux"):
+        return None
+    import ctypes
+
+    try:
+        return ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+
+
+_PRCTL = _prctl()
+_PR_SET_PDEATHSIG = 1
+
+
 def _die_with_parent() -> None:
     """In the child before exec (Linux): SIGTERM when the parent dies, so that a killed demo or test (a timeout's
     SIGKILL runs no cleanup) leaves no node behind on the ROS domain."""
-    import ctypes
-
-    PR_SET_PDEATHSIG = 1
-    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    _PRCTL(_PR_SET_PDEATHSIG, int(signal.SIGTERM))
 
 
 def start(cmd: list[str], log_path: str | Path, env: dict[str, str] | None = None) -> subprocess.Popen:
@@ -38,7 +51,7 @@ def start(cmd: list[str], log_path: str | Path, env: dict[str, str] | None = Non
     process dies."""
     log = open(log_path, "wb")  # noqa: SIM115 (the child keeps it; closed with the process)
     return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env if env is not None else dict(os.environ),
-                            start_new_session=True, preexec_fn=_die_with_parent if sys.platform == "linux" else None)
+                            start_new_session=True, preexec_fn=_die_with_parent if _PRCTL is not None else None)
 
 
 def stop(proc: subprocess.Popen | None, timeout_s: float = 20.0) -> int | None:
