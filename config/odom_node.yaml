@@ -21,6 +21,7 @@ super4dr_odometry:
       min_correspondences: 8
       max_rotation_deviation_deg: 10.0  # a result rotated further from the guess is rejected (a flip)
       motion_prior_std: [1.0, 1.0, 0.03, 0.3, 0.3, 3.0]  # x y z m, roll pitch yaw deg per scan; [] = off
+      motion_model_std: [1.0, 1.0, 0.3, 2.0, 2.0, 5.0]   # skipped scans: velocity std x y z m/s, roll pitch yaw deg/s
     doppler:                      # used only when clouds carry radial velocity
       enabled: true
       inlier_threshold_mps: 0.25
@@ -37,6 +38,8 @@ super4dr_odometry:
       path: ""
       refine: true                # the network's step guides the scan-to-map registration; false: network alone
       rotation: network           # refined: keep the network's rotation (translation from the registration) or registration
+      tilt: network               # with rotation network: roll/pitch from the network (planar) or registration (slopes)
+      step_std: [0.05, 0.05, 0.05, 0.1, 0.1, 0.2]   # network alone: per-step std x y z (m) roll pitch yaw (deg)
       threads: 1                  # torch threads; one is fastest for a 256-point pair
     fields:
       x: x

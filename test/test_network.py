@@ -282,18 +282,13 @@ def test_learned_estimator_in_radar_odometry(tiny_checkpoint):
         for s in scans:
             poses.append(odo.register_scan(s))
             statuses.add(odo.last_step.status)
-            if len(poses) > 1:  # the step's rotation (its heading, when refined with the network's) vs the network's
+            if len(poses) > 1:  # the step's rotation against the network's
                 step = np.linalg.inv(poses[-2]) @ poses[-1]
-                net = odo.learned._last[:3, :3]
-                if refine and rotation == "network":
-                    yaw = Rotation.from_matrix(step[:3, :3]).as_euler("ZYX")[0]
-                    rotation_gaps.append(abs(yaw - Rotation.from_matrix(net).as_euler("ZYX")[0]))
-                else:
-                    rotation_gaps.append(np.abs(step[:3, :3] - net).max())
+                rotation_gaps.append(np.abs(step[:3, :3] - odo.learned._last[:3, :3]).max())
         statuses.discard("initialized")
         assert np.isfinite(np.asarray(poses)).all()
         assert statuses == ({"registered"} if refine else {"learned"})
-        if rotation == "network":  # refined or not, the heading is the network's (refined: tilt from the registration)
+        if rotation == "network":  # refined or not, the rotation is the network's (model.tilt: network)
             assert max(rotation_gaps) < 1e-6
         else:  # the registration moved it
             assert max(rotation_gaps) > 1e-4
@@ -304,10 +299,10 @@ def test_learned_estimator_in_radar_odometry(tiny_checkpoint):
 
 
 def test_refined_learned_mode_takes_its_tilt_from_the_registration(tmp_path):
-    """The planar network gives the heading; roll and pitch come from the registration. With a network that gets
-    the heading right (a stand-in returning the true yaw step on the prior's tilt), a pitching platform is tracked
-    as well as by the geometric estimator, instead of keeping its first tilt (the whole rotation was the
-    network's: its planar steps never change the tilt)."""
+    """`model.tilt: registration`: the planar network gives the heading, roll and pitch come from the
+    registration. With a network that gets the heading right (a stand-in returning the true yaw step on the
+    prior's tilt), a pitching platform is tracked as well as by the geometric estimator, instead of keeping its
+    first tilt (with `tilt: network` the planar steps never change it)."""
     from super4dr_core.geometry import with_yaw_of
 
     save_untrained(from_dict(TrainConfig, {"network": TINY}), tmp_path / "untrained.pt")
@@ -328,7 +323,8 @@ def test_refined_learned_mode_takes_its_tilt_from_the_registration(tmp_path):
 
     true_pitch = np.array([pitch_deg(T) for T in truth])
     errors = {}
-    for name, config in (("learned", {"model": {"path": str(tmp_path / "untrained.pt")}}), ("geometric", {})):
+    learned = {"model": {"path": str(tmp_path / "untrained.pt"), "tilt": "registration"}}
+    for name, config in (("learned", learned), ("geometric", {})):
         odo = RadarOdometry(from_dict(OdometryConfig, config))
         if name == "learned":
             odo.learned = TrueHeading()

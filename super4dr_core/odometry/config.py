@@ -95,6 +95,10 @@ class ModelConfig:
     path: str = ""
     refine: bool = True
     rotation: Literal["network", "registration"] = "network"
+    # with rotation "network": the roll and pitch of a step, the network's (planar: its first tilt is kept) or the
+    # registration's (tracks slopes; on the shared VoD bags it doubles r_rel, 0.034 -> 0.070 deg/m: the
+    # registration's tilt drifts under a radar's narrow elevation)
+    tilt: Literal["network", "registration"] = "network"
     threads: int = 1  # torch threads at inference: one is fastest for a 256-point pair (0: torch's default)
     # per-step uncertainty of the network alone (`refine: false`), std of x y z (m) roll pitch yaw (deg): the pose
     # covariance grows by it at every scan

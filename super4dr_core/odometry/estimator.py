@@ -244,10 +244,11 @@ class RadarOdometry:
                                 cov_step=self._motion_model_covariance(dt))
         T, cov_step = self._fuse_motion_prior(T_pred, result.T, result.covariance)
         if self.learned is not None and cfg.model.rotation == "network":
-            # the step's yaw from the network, its roll and pitch (and the translation) from the registration: the
-            # planar network observes no tilt, which would otherwise stay at its first value
-            R_last = self.last_pose[:3, :3]
-            T[:3, :3] = R_last @ with_yaw_of(R_last.T @ T[:3, :3], R_last.T @ T_pred[:3, :3])
+            if cfg.model.tilt == "registration":  # the step's yaw from the network, roll and pitch registered
+                R_last = self.last_pose[:3, :3]
+                T[:3, :3] = R_last @ with_yaw_of(R_last.T @ T[:3, :3], R_last.T @ T_pred[:3, :3])
+            else:  # the registration's translation under the network's (planar) rotation
+                T[:3, :3] = T_pred[:3, :3]
         message = ""
         if ego is not None and ego.valid and dt > 0:
             T, message = self._fuse_doppler(T, result.covariance[:3, :3], ego, dt)
