@@ -9,8 +9,8 @@ Layout of a spool folder::
 
 Every file is written under a temporary name and renamed into place, so a reader (or a node restarted after a
 crash) never sees half a keyframe. With `max_bytes`, the spool stays under that size: the oldest radar scans are
-deleted first, then (only if keyframes alone exceed it) the oldest keyframes, json before image. Files are not fsynced (one per scan would throttle a fast replay): a power cut
-may lose the last seconds. `KeyframeSelector` decides which images become keyframes (distance, angle or time since the last).
+deleted first, then (only if keyframes alone exceed it) the oldest keyframes, json before image. Files are not
+fsynced (one per scan would throttle a fast replay): a power cut may lose the last seconds. `KeyframeSelector` decides which images become keyframes (distance, angle or time since the last).
 """
 
 from __future__ import annotations
@@ -101,6 +101,8 @@ class KeyframeSpool:
             raise SpoolError(f"cannot open the spool {self.path}: {err}") from err
         self._n_kf = self._next_index(self.kf_dir, "kf_", ".json")
         self._n_scan = self._next_index(self.radar_dir, "scan_", ".npy")
+        scans = [int(p.name[5:-4]) for p in self.radar_dir.glob("scan_*.npy")]
+        self._oldest_scan = min(scans, default=self._n_scan)  # the next one the size bound deletes
         self.bytes = sum(p.stat().st_size for p in self.path.rglob("*") if p.is_file())
         self._enforce_bound()
 
@@ -138,13 +140,14 @@ class KeyframeSpool:
         meta = {"index": i, "stamp_ns": int(stamp_ns), "width": camera.width, "height": camera.height,
                 "K": np.asarray(camera.K).tolist(), "T_world_camera": np.asarray(camera.T_world_camera).tolist(),
                 "frame_id": self.frame_id}
+        meta_bytes = json.dumps(meta).encode()
         try:
             _atomic_write(self.kf_dir / f"kf_{i:06d}.png", png.tobytes())
-            _atomic_write(self.kf_dir / f"kf_{i:06d}.json", json.dumps(meta).encode())
+            _atomic_write(self.kf_dir / f"kf_{i:06d}.json", meta_bytes)
         except OSError as err:
             raise SpoolError(f"cannot write keyframe {i} to {self.kf_dir}: {err}") from err
         self._n_kf += 1
-        self.bytes += len(png) + len(json.dumps(meta))
+        self.bytes += len(png) + len(meta_bytes)
         self._enforce_bound()
         return i
 
@@ -161,7 +164,7 @@ class KeyframeSpool:
         except OSError as err:
             raise SpoolError(f"cannot write scan {i} to {self.radar_dir}: {err}") from err
         self._n_scan += 1
-        self.bytes += len(buf.getvalue())
+        self.bytes += buf.getbuffer().nbytes
         self._enforce_bound()
         return i
 
@@ -171,11 +174,14 @@ class KeyframeSpool:
         (what commits it) before its image, so that none is ever half there."""
         if not self.max_bytes or self.bytes <= self.max_bytes:
             return
-        for p in sorted(self.radar_dir.glob("scan_*.npy")):
+        while self._oldest_scan < self._n_scan:  # by index: no listing of the radar folder on every scan
             if self.bytes <= self.max_bytes:
                 return
-            self.bytes -= self._remove(p)
-            self.dropped_scans += 1
+            removed = self._remove(self.radar_dir / f"scan_{self._oldest_scan:06d}.npy")
+            self._oldest_scan += 1
+            if removed:
+                self.bytes -= removed
+                self.dropped_scans += 1
         for meta in self._keyframe_files()[:-1]:  # the newest keyframe stays
             if self.bytes <= self.max_bytes:
                 return
