@@ -19,20 +19,21 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 TARGET_ADVERTISED_S = 5.0
-NODES = {  # executable -> what must be in the graph (a topic it publishes, a service it offers)
-    "odom_node": ("/odom", "/super4dr_odometry/save_map"),
-    "map_optimizer_node": ("/super4dr_map_optimizer/status", "/super4dr_map_optimizer/optimize"),
+NODES = {  # executable -> what must be in the graph (a topic it publishes, a service it offers), its output params
+    "odom_node": ("/odom", "/super4dr_odometry/save_map", ("output.dir",)),
+    "map_optimizer_node": ("/super4dr_map_optimizer/status", "/super4dr_map_optimizer/optimize",
+                           ("spool_dir", "output_dir")),
 }
 
 
 def measure(probe, exe: str, env: dict[str, str], workdir: Path) -> dict[str, float]:
     from super4dr_ros.procs import is_ready, log_tail, start, stop
 
-    topic, service = NODES[exe]
+    topic, service, outputs = NODES[exe]
     log = workdir / f"{exe}.log"
+    params = [arg for name in outputs for arg in ("-p", f"{name}:={workdir / name}")]
     t0 = time.monotonic()
-    proc = start([str(Path(sys.prefix) / "bin" / exe), "--ros-args", "-p", f"output.dir:={workdir}",
-                  "-p", f"spool_dir:={workdir / 'spool'}", "-p", f"output_dir:={workdir / 'maps'}"], log, env=env)
+    proc = start([str(Path(sys.prefix) / "bin" / exe), "--ros-args", *params], log, env=env)
     advertised = ready = None
     try:
         while time.monotonic() - t0 < 300 and (advertised is None or ready is None):

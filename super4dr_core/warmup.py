@@ -78,13 +78,15 @@ def kernels_cached(name: str) -> bool:
     for module_name in KERNEL_SETS[name][0]:
         module = importlib.import_module(module_name)
         for obj in vars(module).values():
-            inlined = isinstance(obj, CPUDispatcher) and obj.targetoptions.get("inline") == "always"
-            if isinstance(obj, CPUDispatcher) and obj._cache is not None and not inlined:  # inlined: no entry
-                try:
-                    if not obj._cache._cache_file._load_index():
-                        return False
-                except (OSError, AttributeError):  # a numba without these internals: assume it must compile
+            if not isinstance(obj, CPUDispatcher) or obj._cache is None:
+                continue
+            if obj.targetoptions.get("inline") == "always":  # inlined into its callers: no cache entry of its own
+                continue
+            try:
+                if not obj._cache._cache_file._load_index():
                     return False
+            except (OSError, AttributeError):  # a numba without these internals: assume it must compile
+                return False
     return True
 
 
