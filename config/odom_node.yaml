@@ -14,6 +14,7 @@ super4dr_odometry:
       convergence_m: 0.01
       initial_threshold_m: 2.0    # correspondence threshold before the adaptive estimate exists
       min_threshold_m: 0.3
+      min_threshold_planar_m: 1.0 # floor for 2-D radars (every z = 0): below it, Doppler-guided scans lose their matches
       max_threshold_m: 3.0
       min_motion_m: 0.1
       threshold_sigmas: 2.0       # threshold = this x RMS motion-model deviation (leave-one-out choice on VoD)

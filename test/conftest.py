@@ -23,6 +23,7 @@ SHARED_DATA = ROOT.parent / "shared" / "data"
 VOD_BAGS = SHARED_DATA / "vod_radar_xyz"
 VOD_EXAMPLE = SHARED_DATA / "vod_example_set" / "example_set"
 RAFLOW = SHARED_DATA / "raflow_demo"
+RADARSCENES = SHARED_DATA / "radarscenes" / "seq105"
 
 
 def require(path: Path) -> Path:

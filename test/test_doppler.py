@@ -63,3 +63,17 @@ def test_raflow_velocity_is_consistent_between_consecutive_frames():
     assert len(changes) >= 50
     assert np.median(changes) < 0.2
     assert np.percentile(changes, 90) < 1.0
+
+
+def test_planar_scans_give_the_in_plane_velocity():
+    """A 2-D radar (every z = 0): v_z is unobservable, so the velocity is solved in the plane, not rejected."""
+    rng = np.random.default_rng(1)
+    az = rng.uniform(-1.2, 1.2, 200)
+    xyz = np.stack([np.cos(az), np.sin(az), np.zeros_like(az)], 1) * rng.uniform(3, 80, (200, 1))
+    v = np.array([12.0, -3.0, 0.0])
+    rrv = -(xyz / np.linalg.norm(xyz, axis=1, keepdims=True)) @ v + rng.normal(0, 0.05, 200)
+    rrv[:20] += rng.uniform(3, 10, 20)  # movers
+    est = estimate_ego_velocity(xyz, rrv)
+    assert est.valid, est.reason
+    assert np.linalg.norm(est.velocity_mps - v) < 0.05 and est.velocity_mps[2] == 0.0
+    assert not est.inliers[:20].any() and est.covariance[2, 2] >= 1e5 and est.covariance[0, 0] < 1e-2

@@ -105,10 +105,12 @@ class BagReader:
         return str(info.msgtype)
 
     def messages(
-        self, topics: list[str] | None = None, *, start_ns: int | None = None, stop_ns: int | None = None
+        self, topics: list[str] | str | None = None, *, start_ns: int | None = None, stop_ns: int | None = None
     ) -> Iterator[BagMessage]:
-        """Deserialized messages of `topics` (all when None) in log-time order."""
+        """Deserialized messages of `topics` (one name, a list, or all when None) in log-time order."""
         reader = self.reader
+        if isinstance(topics, str):
+            topics = [topics]
         if topics:
             for t in topics:
                 self.topic_type(t)

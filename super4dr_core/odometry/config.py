@@ -36,6 +36,12 @@ class RegistrationConfig:
     convergence_m: float = 0.01
     initial_threshold_m: float = 2.0
     min_threshold_m: float = 0.3
+    # The floor for planar scans (2-D radars: every z = 0, e.g. RadarScenes). With a Doppler velocity the guess is
+    # so good that the adaptive threshold falls to its floor; at 0.3 m, below the scatter of automotive radar
+    # points at range, RadarScenes' front radars lost their matches and rotated away (t_rel 0.70-0.94; 1.0 m:
+    # 0.010-0.018). 3-D scans keep the lower floor: a wider one let the height drift on the simulated street
+    # (6.6 m in 15 s instead of 1.0 m; a narrow vertical field of view biases point-to-point matches in z).
+    min_threshold_planar_m: float = 1.0
     max_threshold_m: float = 3.0
     min_motion_m: float = 0.1
     threshold_sigmas: float = 2.0
@@ -56,8 +62,9 @@ class RegistrationConfig:
             raise ConfigError("registration: max_iterations and local_map_scans must be >= 1")
         if self.threshold_sigmas <= 0:
             raise ConfigError("registration: threshold_sigmas must be positive")
-        if not 0 < self.min_threshold_m <= self.initial_threshold_m <= self.max_threshold_m:
-            raise ConfigError("registration: need 0 < min_threshold_m <= initial_threshold_m <= max_threshold_m")
+        for floor in ("min_threshold_m", "min_threshold_planar_m"):
+            if not 0 < getattr(self, floor) <= self.initial_threshold_m <= self.max_threshold_m:
+                raise ConfigError(f"registration: need 0 < {floor} <= initial_threshold_m <= max_threshold_m")
         if len(self.motion_prior_std) not in (0, 6) or any(v <= 0 for v in self.motion_prior_std):
             raise ConfigError("registration.motion_prior_std needs 6 positive values (x y z m, roll pitch yaw "
                               f"deg) or none, got {self.motion_prior_std}")

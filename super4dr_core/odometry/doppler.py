@@ -26,10 +26,18 @@ class EgoVelocity:
     covariance: np.ndarray = field(default_factory=lambda: np.eye(3) * 1e6)
 
 
+def _is_planar(U: np.ndarray) -> bool:
+    """Whether the point directions have no elevation spread (a 2-D radar: every z = 0), so that v_z is
+    unobservable and the velocity is solved in the sensor's x-y plane."""
+    return bool(np.all(np.abs(U[:, 2]) < 1e-6))
+
+
 def estimate_ego_velocity(xyz: np.ndarray, rrv: np.ndarray, config: DopplerConfig | None = None) -> EgoVelocity:
-    """RANSAC (3-point minimal sets) + iteratively reweighted (Huber) least squares on the inliers.
+    """RANSAC (minimal sets of 3 points, 2 for a planar radar) + iteratively reweighted (Huber) least squares
+    on the inliers.
 
     xyz: (N, 3) points in the sensor frame; rrv: (N,) radial velocities. Deterministic for a given config.seed.
+    Scans without elevation (2-D radars such as RadarScenes': every z = 0) give v_z = 0 with a variance of 1e6.
     """
     cfg = config or DopplerConfig()
     xyz = np.asarray(xyz, dtype=np.float64)
@@ -39,14 +47,16 @@ def estimate_ego_velocity(xyz: np.ndarray, rrv: np.ndarray, config: DopplerConfi
     ok = rng_m > 1e-3
     U = np.zeros_like(xyz)
     U[ok] = xyz[ok] / rng_m[ok, None]
-    A, b = -U, rrv
-    if np.count_nonzero(ok) < max(cfg.min_inliers, 3):
+    planar = _is_planar(U[ok])
+    dims = 2 if planar else 3
+    A, b = -U[:, :dims], rrv
+    if np.count_nonzero(ok) < max(cfg.min_inliers, dims):
         return EgoVelocity(np.zeros(3), np.zeros(n, bool), np.inf, False, f"only {np.count_nonzero(ok)} points")
     rng = np.random.default_rng(cfg.seed)
     idx_ok = np.flatnonzero(ok)
     best, best_count = None, -1
     for _ in range(cfg.ransac_iterations):
-        sample = rng.choice(idx_ok, size=3, replace=False)
+        sample = rng.choice(idx_ok, size=dims, replace=False)
         As = A[sample]
         if abs(np.linalg.det(As)) < 1e-6:
             continue
@@ -60,7 +70,7 @@ def estimate_ego_velocity(xyz: np.ndarray, rrv: np.ndarray, config: DopplerConfi
     inliers = ok & (np.abs(A @ best - b) < cfg.inlier_threshold_mps)
     v = best
     for _ in range(5):
-        if np.count_nonzero(inliers) < 3:
+        if np.count_nonzero(inliers) < dims:
             break
         r = A[inliers] @ v - b[inliers]
         scale = cfg.inlier_threshold_mps / 2
@@ -83,13 +93,15 @@ def estimate_ego_velocity(xyz: np.ndarray, rrv: np.ndarray, config: DopplerConfi
         if sv[-1] < 1e-3 * max(sv[0], 1e-12) or sv[-1] ** 2 < 1e-3 * n_in:
             reason = "point directions do not constrain the horizontal velocity"
     cov = np.eye(3) * 1e6
-    if n_in > 3:
+    if n_in > dims:
         Ai = A[inliers]
         sigma2 = max(rms**2, (cfg.inlier_threshold_mps / 4) ** 2)
         try:
-            cov = sigma2 * np.linalg.inv(Ai.T @ Ai)
+            cov[:dims, :dims] = sigma2 * np.linalg.inv(Ai.T @ Ai)
         except np.linalg.LinAlgError:
             reason = reason or "singular direction matrix"
+    if planar:
+        v = np.append(v, 0.0)
     return EgoVelocity(v, inliers, rms, reason == "", reason, cov)
 
 

@@ -230,7 +230,7 @@ class RadarOdometry:
 
         reg_cfg = cfg.registration
         result = register_points(
-            xyz, self.local_map, T_pred, self.threshold.value(),
+            xyz, self.local_map, T_pred, self.threshold.value(planar=not np.any(xyz[:, 2])),
             max_iterations=reg_cfg.max_iterations, convergence_m=reg_cfg.convergence_m,
             min_correspondences=reg_cfg.min_correspondences,
         )

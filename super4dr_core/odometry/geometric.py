@@ -129,11 +129,13 @@ class AdaptiveThreshold:
         self.sse = 0.0
         self.samples = 0
 
-    def value(self) -> float:
+    def value(self, planar: bool = False) -> float:
+        """The threshold; `planar` scans (no elevation) use the floor `min_threshold_planar_m`."""
         if self.samples == 0:
             return self.cfg.initial_threshold_m
         sigma = np.sqrt(self.sse / self.samples)
-        return float(np.clip(self.cfg.threshold_sigmas * sigma, self.cfg.min_threshold_m, self.cfg.max_threshold_m))
+        floor = self.cfg.min_threshold_planar_m if planar else self.cfg.min_threshold_m
+        return float(np.clip(self.cfg.threshold_sigmas * sigma, floor, self.cfg.max_threshold_m))
 
     def update(self, T_deviation: np.ndarray, max_range_m: float) -> None:
         theta = rotation_angle_rad(T_deviation[:3, :3])
