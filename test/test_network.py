@@ -257,6 +257,20 @@ def test_training_writes_a_weights_only_checkpoint_and_resumes(tiny_checkpoint):
     assert [h["epoch"] for h in resumed] == [0, 1]
 
 
+def test_training_writes_its_curve_beside_the_checkpoint(tiny_checkpoint):
+    import cv2
+
+    from super4dr_core.eval.training_curve import curve_path
+
+    tmp, _, history = tiny_checkpoint
+    batches = history[0]["batches"]
+    assert set(batches) >= {"cd", "tg", "loss"} and len(batches["loss"]) >= 2  # every batch, not only the mean
+    assert np.isclose(np.mean(batches["loss"]), history[0]["loss"])
+    png = cv2.imread(str(curve_path(tmp / "ckpt.pt")))
+    assert png is not None and png.shape[1] > 1000  # two panels: the loss terms and the validation metrics
+    assert png.std() > 10  # drawn, not blank
+
+
 def test_trained_checkpoint_moved_from_its_initialisation_on_held_out_data(tiny_checkpoint, tmp_path):
     """Training changes what the network does on a sequence it never saw (seed 4; trained on seed 3): its steps
     differ from those of its own initialisation (same seed, same config) by more than rounding."""

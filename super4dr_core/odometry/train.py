@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from super4dr_core.errors import ConfigError
+from super4dr_core.eval.training_curve import curve_path, plot_training_curve
 from super4dr_core.odometry.checkpoint import build_checkpoint, read_checkpoint
 from super4dr_core.odometry.config import NetworkConfig
 from super4dr_core.odometry.losses import LossConfig, SelfSupervisedObjective
@@ -210,7 +211,9 @@ def save_untrained(config: TrainConfig, out: str | Path) -> None:
 
 def train(train_seqs: list[Sequence], config: TrainConfig, out: str | Path, *, val_seqs: list[Sequence] = (),
           resume: bool = False, progress: bool = False) -> list[dict]:
-    """Train and write the checkpoint to `out` after every epoch; returns the per-epoch history."""
+    """Train and write the checkpoint to `out` after every epoch, and the curve of the run so far beside it
+    (`<out stem>.curve.png`: every loss term per batch, validation t_rel / r_rel per epoch); returns the
+    per-epoch history (each epoch's terms also per batch, under "batches")."""
     from tqdm import tqdm
 
     config.validate()
@@ -246,6 +249,7 @@ def train(train_seqs: list[Sequence], config: TrainConfig, out: str | Path, *, v
         order = rng.permutation(len(segments))
         t0 = time.perf_counter()
         sums: dict[str, float] = {}
+        trace: dict[str, list[float]] = {}  # every batch's terms, for the training curve
         n_batches = 0
         bar = tqdm(range(0, len(order), config.batch_size), desc=f"epoch {epoch + 1}/{config.epochs}",
                    unit="batch", disable=not progress)
@@ -262,17 +266,19 @@ def train(train_seqs: list[Sequence], config: TrainConfig, out: str | Path, *, v
             terms["loss"] = float(loss.detach())
             for k, v in terms.items():
                 sums[k] = sums.get(k, 0.0) + v
+                trace.setdefault(k, []).append(float(v))
             n_batches += 1
             bar.set_postfix({k: f"{v / n_batches:.3f}" for k, v in sums.items()})
         scheduler.step()
         record = {"epoch": epoch, "seconds": time.perf_counter() - t0,
-                  **{k: v / max(n_batches, 1) for k, v in sums.items()}}
+                  **{k: v / max(n_batches, 1) for k, v in sums.items()}, "batches": trace}
         if val_seqs:
             record.update({f"val_{k}": v for k, v in validate_sequences(net, list(val_seqs)).items()})
         history.append(record)
-        log.info("epoch %d: %s", epoch, record)
+        log.info("epoch %d: %s", epoch, {k: v for k, v in record.items() if k != "batches"})
         ckpt = build_checkpoint(net, optimizer, scheduler, config, epoch, history)
         torch.save(ckpt, out)
+        plot_training_curve(history, curve_path(out))
         if "val_t_rel" in record:
             scores = [h["val_t_rel"] for h in history if "val_t_rel" in h]
             if record["val_t_rel"] <= min(scores):
