@@ -454,3 +454,35 @@ def test_shipped_checkpoint_tracks_a_real_vod_sequence(vod_bag):
         poses = [odo.register_scan(s) for s in scans]
         m = evaluate_odometry(gt, Trajectory([s.stamp_ns for s in scans], np.asarray(poses)))
         assert m.t_rel < limits[0] and m.r_rel < limits[1], (refine, m.t_rel, m.r_rel)
+
+
+def test_on_hills_the_registration_tilt_tracks_pitch_and_the_default_keeps_its_first(tmp_path):
+    """Simulated rolling hills of 8 % grade (`simple_world`, max_grade 0.08: +-4.6 deg of pitch, 4 m of height):
+    with the shipped checkpoint, `model.tilt: registration` follows the pitch (measured max error 1.0 deg, t_rel
+    0.004) like the geometric estimator (1.7 deg, 0.003); the default `tilt: network` keeps the first tilt (4.5
+    deg, t_rel 0.046): the cost of its better rotation on the flat VoD bags, measured and kept as an option."""
+    from pathlib import Path
+
+    import super4dr_core.odometry as odometry_pkg
+    from super4dr_core.eval.trajectory import evaluate_odometry
+    from super4dr_core.types import Trajectory
+
+    model = str(Path(odometry_pkg.__file__).parent / "models" / "vod_xyz.pt")
+    scans, truth = simple_world.scans(250, seed=0, max_grade=0.08)
+    gt = Trajectory([s.stamp_ns for s in scans], np.stack(truth))
+
+    def pitch_deg(poses):
+        return np.degrees(Rotation.from_matrix(np.stack(poses)[:, :3, :3]).as_euler("ZYX")[:, 1])
+
+    true_pitch = pitch_deg(truth)
+    assert np.ptp(true_pitch) > 8.0
+    result = {}
+    for name, cfg in (("geometric", {}), ("default", {"model": {"path": model}}),
+                      ("registration", {"model": {"path": model, "tilt": "registration"}})):
+        odo = RadarOdometry(from_dict(OdometryConfig, cfg))
+        poses = [odo.register_scan(s) for s in scans]
+        m = evaluate_odometry(gt, Trajectory(gt.stamps_ns, np.stack(poses)))
+        result[name] = (float(np.abs(pitch_deg(poses) - true_pitch).max()), m.t_rel)
+    assert result["registration"][0] < 2.0 and result["geometric"][0] < 2.5, result
+    assert result["registration"][1] < 0.01 and result["geometric"][1] < 0.01, result
+    assert result["default"][0] > 3.5, result  # frozen: it errs by the hill's pitch

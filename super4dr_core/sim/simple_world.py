@@ -11,11 +11,22 @@ from scipy.spatial.transform import Rotation
 from super4dr_core.geometry import invert, make_pose, transform_points
 from super4dr_core.types import RadarScan
 
-__all__ = ["record", "scans", "trajectory", "world_points"]
+__all__ = ["record", "scans", "terrain", "trajectory", "world_points"]
+
+HILL_LENGTH_M = 160.0
 
 
-def world_points(rng: np.random.Generator, n: int = 60000) -> np.ndarray:
-    """Building facades along a street, poles and parked boxes: points on surfaces, z in [-1.5, 4]."""
+def terrain(x: np.ndarray, max_grade: float) -> tuple[np.ndarray, np.ndarray]:
+    """Road height h(x) (m) and grade dh/dx along the street: rolling hills of `max_grade` (0.08 = 8 %), a dip at
+    x = 0, 160, 320 m and a crest at 80, 240 m (h = max_grade * 160 / pi: 4.1 m at 8 %)."""
+    a = max_grade * HILL_LENGTH_M / (2 * np.pi)
+    phase = 2 * np.pi * np.asarray(x, dtype=np.float64) / HILL_LENGTH_M
+    return a * (1 - np.cos(phase)), max_grade * np.sin(phase)
+
+
+def world_points(rng: np.random.Generator, n: int = 60000, *, max_grade: float = 0.0) -> np.ndarray:
+    """Building facades along a street, poles and parked boxes: points on surfaces, z in [-1.5, 4] above the
+    road (`terrain`, flat for max_grade 0)."""
     parts = []
     for side in (-1, 1):  # facades at y = +-12 m with depth steps
         x = rng.uniform(-20, 320, n // 3)
@@ -26,14 +37,19 @@ def world_points(rng: np.random.Generator, n: int = 60000) -> np.ndarray:
         py = (-1) ** i * rng.uniform(4, 9)
         a = rng.uniform(0, 2 * np.pi, 150)
         parts.append(np.stack([px + 0.2 * np.cos(a), py + 0.2 * np.sin(a), rng.uniform(-1.5, 3, 150)], 1))
-    return np.concatenate(parts)
+    pts = np.concatenate(parts)
+    if max_grade:
+        pts[:, 2] += terrain(pts[:, 0], max_grade)[0]
+    return pts
 
 
 def trajectory(n: int, dt: float = 0.1, speed: float = 8.0, yaw_rate: float = 0.05, *,
-               period_s: float | None = 20.0, pitch_rate: float = 0.0) -> list[np.ndarray]:
+               period_s: float | None = 20.0, pitch_rate: float = 0.0, max_grade: float = 0.0) -> list[np.ndarray]:
     """Poses T_world_radar along the street: constant speed, yaw rate yaw_rate * cos(2 pi t / period_s), so the
     heading swings by +-yaw_rate * period_s / (2 pi) and the path stays in the street (period_s None: constant);
-    pitch rate pitch_rate * sin(2 pi t / period_s) (rad/s, nose down positive), a crest or dip each half period."""
+    pitch rate pitch_rate * sin(2 pi t / period_s) (rad/s, nose down positive), a crest or dip each half period.
+    With `max_grade`, the platform follows the `terrain`'s hills instead: height h(x), pitch along and roll
+    across its heading from the grade (the horizontal path is the same)."""
     poses, T = [], np.eye(4)
     for k in range(n):
         poses.append(T.copy())
@@ -41,16 +57,24 @@ def trajectory(n: int, dt: float = 0.1, speed: float = 8.0, yaw_rate: float = 0.
         rate = yaw_rate if period_s is None else yaw_rate * np.cos(phase)
         pitch = pitch_rate * (np.sin(phase) if period_s is not None else 1.0)
         T = T @ make_pose(Rotation.from_euler("ZY", [rate * dt, pitch * dt]).as_matrix(), [speed * dt, 0, 0])
+    if max_grade:
+        for P in poses:
+            yaw = np.arctan2(P[1, 0], P[0, 0])
+            h, grade = terrain(P[0, 3], max_grade)
+            tilt = [yaw, -np.arctan(grade * np.cos(yaw)), np.arctan(-grade * np.sin(yaw))]  # nose up uphill
+            P[:3, :3] = Rotation.from_euler("ZYX", tilt).as_matrix()
+            P[2, 3] = h
     return poses
 
 
 def scans(n: int = 60, *, seed: int = 0, points: int = 250, noise_m: float = 0.05, with_rrv: bool = False,
-          movers: int = 0, dt: float = 0.1, speed: float = 8.0, pitch_rate: float = 0.0
+          movers: int = 0, dt: float = 0.1, speed: float = 8.0, pitch_rate: float = 0.0, max_grade: float = 0.0
           ) -> tuple[list[RadarScan], list[np.ndarray]]:
-    """Scans (sensor frame, ~`points` each, 70 deg half FoV, 60 m range) and their true poses T_world_radar."""
+    """Scans (sensor frame, ~`points` each, 70 deg half FoV, 60 m range) and their true poses T_world_radar;
+    `max_grade` > 0: a hilly street (`terrain`), the platform following its slopes."""
     rng = np.random.default_rng(seed)
-    world = world_points(rng)
-    poses = trajectory(n, dt, speed, pitch_rate=pitch_rate)
+    world = world_points(rng, max_grade=max_grade)
+    poses = trajectory(n, dt, speed, pitch_rate=pitch_rate, max_grade=max_grade)
     out = []
     for k, T in enumerate(poses):
         local = transform_points(invert(T), world)
