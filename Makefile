@@ -9,7 +9,7 @@ PROJECT_SOURCES := $(shell find super4dr_core super4dr_ros msg_adapters -name '*
 	$(wildcard config/* launch/* scripts/* resource/*) setup.py setup.cfg package.xml
 DATA ?= ../shared/data/vod_radar_xyz
 
-.PHONY: setup demo test bench bench-ablation bench-loo bench-features bench-objective bench-mapping-convergence bench-mapping-ablation bench-mapping-fern clean
+.PHONY: setup demo test bench bench-ablation bench-loo bench-features bench-radarscenes bench-objective bench-mapping-convergence bench-mapping-ablation bench-mapping-fern clean
 setup: $(VENV)/.project-stamp
 
 $(VENV)/.deps-stamp: requirements.txt
@@ -45,6 +45,10 @@ bench-loo: setup  # the shipped training recipe, leave-one-out over the VoD bags
 
 bench-features: setup  # feature vs xyz-only model vs geometric on held-out simulated drives, confidence AUROC (about 40 min)
 	$(ROSENV) && $(PY) bench/bench_features.py --seconds 20 --epochs 3 --train-seeds 0 1 2 --test-seeds 10 11 --threads 1
+
+bench-radarscenes: setup  # feature vs xyz-only model vs geometric on held-out time ranges of RadarScenes seq105, AUROC from its labels (about 17 min: two trainings in parallel)
+	$(ROSENV) && $(PY) bench/bench_radarscenes.py --models features --geometric --out out/bench/radarscenes & pid=$$!; \
+		$(ROSENV) && $(PY) bench/bench_radarscenes.py --models xyz --out out/bench/radarscenes; rc=$$?; wait $$pid && exit $$rc
 
 bench-objective: setup  # each loss term at the ground-truth, teacher, untrained and trained steps; the teacher's accuracy (15 min)
 	$(ROSENV) && $(PY) bench/diagnose_objective.py --windows 12 && $(PY) bench/diagnose_objective.py --windows 12 \
