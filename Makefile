@@ -34,6 +34,7 @@ test: setup
 
 bench: setup
 	$(ROSENV) && $(PY) bench/bench_odometry.py --data $(DATA) && $(PY) bench/bench_node_latency.py && $(PY) bench/bench_cold_start.py \
+		&& $(PY) bench/bench_dense.py \
 		&& $(PY) bench/bench_simulate.py \
 		&& $(PY) bench/bench_mapping.py --speed --quality
 

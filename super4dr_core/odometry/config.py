@@ -17,6 +17,10 @@ class PreprocessConfig:
     min_height_m: float = -3.0
     max_height_m: float = 3.0
     min_points: int = 10
+    # dense radars: a scan with more points (after the filters and the Doppler mover check) is voxel-subsampled
+    # to at most this many for registration and the local map (0: no budget). VoD's scans (at most 522 points)
+    # pass unchanged; 5,000-point scans cost about 4x less.
+    max_points: int = 1500
 
     def validate(self) -> None:
         if not 0 <= self.min_range_m < self.max_range_m:
@@ -26,6 +30,8 @@ class PreprocessConfig:
             raise ConfigError("preprocess: min_height_m must be below max_height_m")
         if self.min_points < 3:
             raise ConfigError("preprocess: min_points must be >= 3")
+        if self.max_points and self.max_points < self.min_points:
+            raise ConfigError("preprocess: max_points must be 0 (no budget) or >= min_points")
 
 
 @dataclass

@@ -13,6 +13,9 @@ import numpy as np
 from super4dr_core.odometry.config import DopplerConfig
 
 
+RANSAC_SCORE_POINTS = 2000
+
+
 @dataclass
 class EgoVelocity:
     """Sensor velocity (3,) in m/s in the sensor frame with its covariance (3, 3), static-point mask and
@@ -55,13 +58,17 @@ def estimate_ego_velocity(xyz: np.ndarray, rrv: np.ndarray, config: DopplerConfi
     rng = np.random.default_rng(cfg.seed)
     idx_ok = np.flatnonzero(ok)
     best, best_count = None, -1
+    # hypotheses are scored on at most RANSAC_SCORE_POINTS points (dense radars: 20,000-point scans); the
+    # refinement below uses them all
+    score = idx_ok if len(idx_ok) <= RANSAC_SCORE_POINTS else rng.choice(idx_ok, RANSAC_SCORE_POINTS, replace=False)
+    A_score, b_score = A[score], b[score]
     for _ in range(cfg.ransac_iterations):
         sample = rng.choice(idx_ok, size=dims, replace=False)
         As = A[sample]
         if abs(np.linalg.det(As)) < 1e-6:
             continue
         v = np.linalg.solve(As, b[sample])
-        count = np.count_nonzero(np.abs(A @ v - b) < cfg.inlier_threshold_mps)
+        count = np.count_nonzero(np.abs(A_score @ v - b_score) < cfg.inlier_threshold_mps)
         if count > best_count:
             best, best_count = v, count
     if best is None:

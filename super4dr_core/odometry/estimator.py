@@ -19,7 +19,13 @@ from super4dr_core.geometry import (
 )
 from super4dr_core.odometry.config import OdometryConfig
 from super4dr_core.odometry.doppler import EgoVelocity, dynamic_mask, estimate_ego_velocity
-from super4dr_core.odometry.geometric import AdaptiveThreshold, LocalMap, preprocess_mask, register_points
+from super4dr_core.odometry.geometric import (
+    AdaptiveThreshold,
+    LocalMap,
+    PointBudget,
+    preprocess_mask,
+    register_points,
+)
 from super4dr_core.types import RadarScan
 
 
@@ -69,6 +75,7 @@ class RadarOdometry:
     def reset(self) -> None:
         self.local_map = LocalMap(self.config.registration.local_map_scans)
         self.threshold = AdaptiveThreshold(self.config.registration)
+        self.budget = PointBudget(self.config.preprocess.max_points)
         self.poses: list[np.ndarray] = []
         self.stamps_ns: list[int] = []
         self.covariance = covariance_floor()
@@ -209,6 +216,7 @@ class RadarOdometry:
             reference = ego.velocity_mps if ego.valid else self._doppler[1] if rejected else None
             if reference is not None:
                 xyz = xyz[~dynamic_mask(xyz, rrv, reference, cfg.doppler.dynamic_threshold_mps)]
+        xyz = xyz[self.budget(xyz)]
         if self.learned is not None:  # the network's step from the constant-velocity guess replaces it
             delta_pred = self.learned.step(scan, delta_pred if self.poses else None)  # identity for the first
         if ego is not None and ego.valid and dt > 0:
@@ -229,8 +237,9 @@ class RadarOdometry:
                                 dt, cov_step=self._motion_model_covariance(dt))
 
         reg_cfg = cfg.registration
+        threshold = self.threshold.value(planar=not np.any(xyz[:, 2]), spacing_m=self.budget.voxel_m)
         result = register_points(
-            xyz, self.local_map, T_pred, self.threshold.value(planar=not np.any(xyz[:, 2])),
+            xyz, self.local_map, T_pred, threshold,
             max_iterations=reg_cfg.max_iterations, convergence_m=reg_cfg.convergence_m,
             min_correspondences=reg_cfg.min_correspondences,
         )

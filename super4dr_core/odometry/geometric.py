@@ -29,6 +29,53 @@ def preprocess_mask(xyz: np.ndarray, config: PreprocessConfig) -> np.ndarray:
     )
 
 
+VOXEL_LADDER_M = (0.05, 0.075, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 5.0)
+
+
+def voxel_subsample(xyz: np.ndarray, voxel_m: float) -> np.ndarray:
+    """Indices (sorted) of one point per occupied voxel of edge voxel_m: the first in input order (KISS-ICP)."""
+    keys = np.floor(xyz / voxel_m).astype(np.int64)
+    keys -= keys.min(axis=0)
+    span = keys.max(axis=0) + 1
+    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]  # one int64 per voxel: a 1-D unique
+    _, first = np.unique(flat, return_index=True)
+    return np.sort(first)
+
+
+class PointBudget:
+    """Thin dense scans to at most `max_points` by voxel subsampling, the voxel the smallest of VOXEL_LADDER_M that
+    fits (searched from the last scan's, which a steady sensor keeps); scans within the budget pass unchanged.
+    max_points 0: no budget."""
+
+    def __init__(self, max_points: int) -> None:
+        self.max_points = max_points
+        self._rung = 0
+        self.voxel_m = 0.0  # the voxel of the last scan (0: it passed unchanged)
+
+    def __call__(self, xyz: np.ndarray) -> np.ndarray:
+        """Indices of the kept points."""
+        if not self.max_points or len(xyz) <= self.max_points:
+            self.voxel_m = 0.0
+            return np.arange(len(xyz))
+        rung = self._rung
+        keep = voxel_subsample(xyz, VOXEL_LADDER_M[rung])
+        if len(keep) <= self.max_points:  # fits: try finer voxels while they still fit
+            while rung > 0:
+                finer = voxel_subsample(xyz, VOXEL_LADDER_M[rung - 1])
+                if len(finer) > self.max_points:
+                    break
+                rung, keep = rung - 1, finer
+        else:  # too many: coarser until it fits (the coarsest rung, then every k-th point)
+            while len(keep) > self.max_points and rung < len(VOXEL_LADDER_M) - 1:
+                rung += 1
+                keep = voxel_subsample(xyz, VOXEL_LADDER_M[rung])
+            if len(keep) > self.max_points:
+                keep = keep[np.linspace(0, len(keep) - 1, self.max_points).astype(np.int64)]
+        self._rung = rung
+        self.voxel_m = VOXEL_LADDER_M[rung]
+        return keep
+
+
 @dataclass
 class RegistrationResult:
     """T_map_scan after registration, with the correspondence statistics and a 6x6 covariance (x y z rx ry rz)."""
@@ -129,12 +176,15 @@ class AdaptiveThreshold:
         self.sse = 0.0
         self.samples = 0
 
-    def value(self, planar: bool = False) -> float:
-        """The threshold; `planar` scans (no elevation) use the floor `min_threshold_planar_m`."""
+    def value(self, planar: bool = False, spacing_m: float = 0.0) -> float:
+        """The threshold; `planar` scans (no elevation) use the floor `min_threshold_planar_m`; a scan thinned to
+        a point spacing `spacing_m` (PointBudget's voxel) raises the floor to twice it, so that the thinned
+        points still find their neighbours."""
         if self.samples == 0:
             return self.cfg.initial_threshold_m
         sigma = np.sqrt(self.sse / self.samples)
         floor = self.cfg.min_threshold_planar_m if planar else self.cfg.min_threshold_m
+        floor = min(max(floor, 2.0 * spacing_m), self.cfg.max_threshold_m)
         return float(np.clip(self.cfg.threshold_sigmas * sigma, floor, self.cfg.max_threshold_m))
 
     def update(self, T_deviation: np.ndarray, max_range_m: float) -> None:
