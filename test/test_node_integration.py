@@ -167,11 +167,30 @@ def test_best_effort_input_takes_the_newest_scan_and_counts_the_skipped(tmp_path
     msgs = [scan_to_pointcloud2(s) for s in scans]
     odoms = ros_probe.record(Odometry, "/odom")
     diags = ros_probe.record(DiagnosticArray, "/diagnostics")
-    node = _node(tmp_path)  # input.qos: sensor_data (best effort), the default
+    # input.qos: sensor_data (best effort), the default; every point registered (no budget), so that the node
+    # is slower than the burst below
+    node = _node(tmp_path, "preprocess.max_points:=0")
     pub = ros_probe.node.create_publisher(PointCloud2, "/radar/points", qos_profile_sensor_data)
+
+    def values(d):
+        return {kv.key: kv.value for kv in d.status[0].values}
+
+    def counts():
+        reports = [values(d) for d in diags if d.status and d.status[0].name.endswith("radar input")]
+        return (int(reports[-1]["received"]), int(reports[-1]["skipped"])) if reports else None
+
     try:
         assert ros_probe.spin_until(lambda: pub.get_subscription_count() > 0, 20)
-        for msg in msgs[:-1]:  # at 200 Hz: faster than 5000-point scans register against a growing map
+        # the first scan until the node answers it: best-effort samples sent before the subscriber has matched
+        # the publisher never reach it and are not counted; the count starts at the first one that arrives
+        for _ in range(40):
+            pub.publish(msgs[0])
+            if ros_probe.spin_until(lambda: len(odoms) > 0, 0.5):
+                break
+        assert odoms, "odom_node never answered the first scan"
+        assert ros_probe.spin_until(lambda: counts() is not None and counts()[0] == len(odoms), 5)
+        received0, skipped0 = counts()
+        for msg in msgs[1:-1]:  # at 200 Hz: faster than 5000-point scans register against a growing map
             pub.publish(msg)
             ros_probe.spin_until(lambda: False, 0.005)
         ros_probe.spin_until(lambda: False, 3.0)  # the node catches up on what it has
@@ -181,11 +200,8 @@ def test_best_effort_input_takes_the_newest_scan_and_counts_the_skipped(tmp_path
     finally:
         stop(node)
 
-    def values(d):
-        return {kv.key: kv.value for kv in d.status[0].values}
-
-    last = values([d for d in diags if d.status and d.status[0].name.endswith("radar input")][-1])
-    received, skipped = int(last["received"]), int(last["skipped"])
+    received, skipped = counts()
     assert received == len(odoms)
-    assert skipped > 0 and received + skipped == len(msgs), (received, skipped)
+    received, skipped = received - received0, skipped - skipped0
+    assert skipped > 0 and received + skipped == len(msgs) - 1, (received, skipped)
     assert "falling behind" in (tmp_path / "node.log").read_text()
