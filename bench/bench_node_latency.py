@@ -1,7 +1,9 @@
 """Benchmark: odom_node latency (PointCloud2 publish -> Odometry receive) at 15 Hz, across processes, loopback DDS.
 
     python bench/bench_node_latency.py [--bag ../shared/data/vod_radar_xyz/vod_delft_24] [--count 300]
-Without the bag, the scans come from the simulated street (super4dr_core.sim).
+                                       [--points N] [--rate 15] [--qos sensor_data|reliable]
+Without the bag, or with --points (dense radar: N points per scan, x y z v_r rcs), the scans come from the
+simulated street (super4dr_core.sim).
 """
 
 from __future__ import annotations
@@ -23,8 +25,8 @@ from super4dr_ros.loopback import apply_loopback_env  # noqa: E402
 apply_loopback_env(int(os.environ.get("ROS_DOMAIN_ID", "77")))
 
 
-def load_scans(bag: Path | None):
-    if bag is not None and bag.exists():
+def load_scans(bag: Path | None, points: int = 0):
+    if bag is not None and bag.exists() and not points:
         from super4dr_core.io.bags import BagReader
 
         with BagReader(bag) as b:
@@ -32,8 +34,12 @@ def load_scans(bag: Path | None):
     from super4dr_core.sim.config import SimConfig
     from super4dr_core.sim.simulator import Simulator
 
-    sim = Simulator(SimConfig(scene="street", seconds=20.0))
-    return [sim.radar_scan(k).scan for k in range(len(sim.radar_times))], "simulated street (20 s)"
+    from super4dr_core.config import from_dict
+
+    radar = {"points_per_scan": points} if points else {}
+    sim = Simulator(from_dict(SimConfig, {"scene": "street", "seconds": 20.0, "radar": radar}))
+    n = f", {points} points per scan" if points else ""
+    return [sim.radar_scan(k).scan for k in range(len(sim.radar_times))], f"simulated street (20 s{n})"
 
 
 def main() -> int:
@@ -41,6 +47,8 @@ def main() -> int:
     ap.add_argument("--bag", type=Path, default=ROOT.parent / "shared/data/vod_radar_xyz/vod_delft_24")
     ap.add_argument("--count", type=int, default=300)
     ap.add_argument("--rate", type=float, default=15.0)
+    ap.add_argument("--points", type=int, default=0, help="simulated dense scans of this many points")
+    ap.add_argument("--qos", choices=["sensor_data", "reliable"], default="sensor_data")
     ap.add_argument("--out", type=Path, default=Path("out/bench/node_latency.json"))
     args = ap.parse_args()
 
@@ -51,13 +59,14 @@ def main() -> int:
 
     from msg_adapters import scan_to_pointcloud2
 
-    scans, source = load_scans(args.bag)
+    scans, source = load_scans(args.bag, args.points)
     from super4dr_ros.procs import start, stop, wait_ready
 
     args.out.parent.mkdir(parents=True, exist_ok=True)
     log = args.out.with_suffix(".node.log")
     node_proc = start([os.environ.get("BENCH_NODE", str(Path(sys.prefix) / "bin" / "odom_node")), "--ros-args", "-p",
-                       "map.publish_period_s:=" + os.environ.get("BENCH_MAP_PERIOD", "1.0")], log)
+                       "map.publish_period_s:=" + os.environ.get("BENCH_MAP_PERIOD", "1.0"), "-p",
+                       f"input.qos:={args.qos}"], log)
     wait_ready(node_proc, log, "odom_node")
     rclpy.init()
     node = rclpy.create_node("super4dr_latency_bench")
@@ -69,7 +78,8 @@ def main() -> int:
         if key in sent:
             latency_ms.append(1000 * (time.perf_counter() - sent.pop(key)))
 
-    pub = node.create_publisher(PointCloud2, "radar/points", qos_profile_sensor_data)
+    pub = node.create_publisher(PointCloud2, "radar/points",
+                                qos_profile_sensor_data if args.qos == "sensor_data" else 100)
     node.create_subscription(Odometry, "odom", on_odom, 100)
     try:
         deadline = time.monotonic() + 20
