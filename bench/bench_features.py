@@ -72,7 +72,7 @@ def odometry_metrics(name: str, scans, gt, model_path: Path | None, refine: bool
     odo = RadarOdometry(from_dict(OdometryConfig, cfg))
     poses = [odo.register_scan(s) for s in scans]
     m = evaluate_odometry(gt, Trajectory(np.array([s.stamp_ns for s in scans]), np.stack(poses)))
-    return {"t_rel": m.t_rel, "r_rel": m.r_rel}
+    return {"t_rel": m.t_rel, "r_rel": m.r_rel, "path_m": m.path_length_m}
 
 
 def main() -> int:

@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
-from bench_features import CONFIG, confidence_auroc  # noqa: E402
+from bench_features import CONFIG, confidence_auroc, odometry_metrics  # noqa: E402
 
 SEQ = ROOT.parent / "shared" / "data" / "radarscenes" / "seq105"
 STATIC_LABEL = 11
@@ -62,21 +62,9 @@ def load_radar(k: int):
 
 
 def split(scans, moving, t0_s: float, t1_s: float):
+    """The scans of [t0_s, t1_s) and their per-point mover flags."""
     keep = [i for i, s in enumerate(scans) if t0_s <= s.stamp_ns * 1e-9 < t1_s]
     return [scans[i] for i in keep], [moving[i] for i in keep]
-
-
-def odometry_metrics(scans, gt, model_path: Path | None, refine: bool) -> dict[str, float]:
-    from super4dr_core.config import from_dict
-    from super4dr_core.eval.trajectory import evaluate_odometry
-    from super4dr_core.odometry import OdometryConfig, RadarOdometry
-    from super4dr_core.types import Trajectory
-
-    cfg = {} if model_path is None else {"model": {"path": str(model_path), "refine": refine}}
-    odo = RadarOdometry(from_dict(OdometryConfig, cfg))
-    poses = [odo.register_scan(s) for s in scans]
-    m = evaluate_odometry(gt, Trajectory(np.array([s.stamp_ns for s in scans]), np.stack(poses)))
-    return {"t_rel": m.t_rel, "r_rel": m.r_rel, "path_m": m.path_length_m}
 
 
 def main() -> int:
@@ -112,12 +100,14 @@ def main() -> int:
             raise SystemExit(f"test range {a}-{b} s overlaps the training or validation range")
     radars = {k: load_radar(k) for k in sorted({*args.train_radars, *args.test_radars})}
     results: dict = {"config": vars(args) | {"out": str(args.out)}, "models": {}}
+    out_json = args.out / f"radarscenes_{'_'.join(args.models)}.json"
     if args.geometric:
         geo = {}
         for k in args.test_radars:
-            scans, _, _, gt = radars[k]
+            scans, moving, _, gt = radars[k]
             for a, b in tests:
-                g = geo[f"radar_{k} {a:g}-{b:g}s"] = odometry_metrics(split(scans, scans, a, b)[0], gt, None, True)
+                g = geo[f"radar_{k} {a:g}-{b:g}s"] = odometry_metrics("geometric", split(scans, moving, a, b)[0],
+                                                                      gt, None, True)
                 print(f"geometric radar_{k} {a:g}-{b:g} s: t_rel {g['t_rel']:.4f} r_rel {g['r_rel']:.4f}", flush=True)
         results["geometric"] = geo
     for name in args.models:
@@ -138,27 +128,28 @@ def main() -> int:
         row: dict = {"train_s": time.perf_counter() - t, "history": history}
         print(f"{name}: trained in {row['train_s']:.0f} s on {sum(len(q.scans) for q in train_seqs)} scans",
               flush=True)
+        held_out = {}  # the held-out ranges, prepared once for both stages: key -> (scans, movers, sequence, gt)
+        for k in args.test_radars:
+            scans, moving, _, gt = radars[k]
+            for a, b in tests:
+                test_scans, test_moving = split(scans, moving, a, b)
+                held_out[f"radar_{k} {a:g}-{b:g}s"] = (test_scans, test_moving,
+                                                       prepare_sequence(f"radar_{k}_test", test_scans, config.network),
+                                                       gt)
         for stage, path in (("untrained", args.out / f"{name}_untrained.pt"), ("trained", best_checkpoint_path(out))):
             net = load_checkpoint(path)[0]
             per_range = {}
-            for k in args.test_radars:
-                scans, moving, _, gt = radars[k]
-                for a, b in tests:
-                    test_scans, test_moving = split(scans, moving, a, b)
-                    seq = prepare_sequence(f"radar_{k}_test", test_scans, config.network)
-                    key = f"radar_{k} {a:g}-{b:g}s"
-                    r = per_range[key] = {"auroc": confidence_auroc(net, seq, test_moving),
-                                          "movers": int(sum(m.sum() for m in test_moving)),
-                                          "alone": odometry_metrics(test_scans, gt, path, refine=False),
-                                          "refined": odometry_metrics(test_scans, gt, path, refine=True)}
-                    print(f"{name:8s} {stage:9s} {key:16s} AUROC {r['auroc']:.3f} ({r['movers']} mover points)  "
-                          f"alone {r['alone']['t_rel']:.4f} / {r['alone']['r_rel']:.4f}  refined "
-                          f"{r['refined']['t_rel']:.4f} / {r['refined']['r_rel']:.4f}", flush=True)
+            for key, (test_scans, test_moving, seq, gt) in held_out.items():
+                r = per_range[key] = {"auroc": confidence_auroc(net, seq, test_moving),
+                                      "movers": int(sum(m.sum() for m in test_moving)),
+                                      "alone": odometry_metrics(name, test_scans, gt, path, refine=False),
+                                      "refined": odometry_metrics(name, test_scans, gt, path, refine=True)}
+                print(f"{name:8s} {stage:9s} {key:16s} AUROC {r['auroc']:.3f} ({r['movers']} mover points)  "
+                      f"alone {r['alone']['t_rel']:.4f} / {r['alone']['r_rel']:.4f}  refined "
+                      f"{r['refined']['t_rel']:.4f} / {r['refined']['r_rel']:.4f}", flush=True)
             row[stage] = per_range
         results["models"][name] = row
-        (args.out / f"radarscenes_{'_'.join(args.models)}.json").write_text(json.dumps(results, indent=1,
-                                                                                       default=float))
-    (args.out / f"radarscenes_{'_'.join(args.models)}.json").write_text(json.dumps(results, indent=1, default=float))
+        out_json.write_text(json.dumps(results, indent=1, default=float))  # after each model: a long run's partial
     return 0
 
 

@@ -29,10 +29,12 @@ class EgoVelocity:
     covariance: np.ndarray = field(default_factory=lambda: np.eye(3) * 1e6)
 
 
-def _is_planar(U: np.ndarray) -> bool:
-    """Whether the point directions have no elevation spread (a 2-D radar: every z = 0), so that v_z is
-    unobservable and the velocity is solved in the sensor's x-y plane."""
-    return bool(np.all(np.abs(U[:, 2]) < 1e-6))
+def is_planar(xyz: np.ndarray) -> bool:
+    """Whether a scan has no elevation (a 2-D radar: every z = 0; |z| < 1e-6 of the range): its v_z is
+    unobservable (the velocity is solved in the sensor's x-y plane) and its registration uses the planar
+    threshold floor."""
+    xyz = np.asarray(xyz)
+    return bool(np.all(np.abs(xyz[:, 2]) < 1e-6 * np.linalg.norm(xyz, axis=1)))
 
 
 def estimate_ego_velocity(xyz: np.ndarray, rrv: np.ndarray, config: DopplerConfig | None = None) -> EgoVelocity:
@@ -50,7 +52,7 @@ def estimate_ego_velocity(xyz: np.ndarray, rrv: np.ndarray, config: DopplerConfi
     ok = rng_m > 1e-3
     U = np.zeros_like(xyz)
     U[ok] = xyz[ok] / rng_m[ok, None]
-    planar = _is_planar(U[ok])
+    planar = is_planar(xyz[ok])
     dims = 2 if planar else 3
     A, b = -U[:, :dims], rrv
     if np.count_nonzero(ok) < max(cfg.min_inliers, dims):

@@ -18,7 +18,7 @@ from super4dr_core.geometry import (
     with_yaw_of,
 )
 from super4dr_core.odometry.config import OdometryConfig
-from super4dr_core.odometry.doppler import EgoVelocity, dynamic_mask, estimate_ego_velocity
+from super4dr_core.odometry.doppler import EgoVelocity, dynamic_mask, estimate_ego_velocity, is_planar
 from super4dr_core.odometry.geometric import (
     AdaptiveThreshold,
     LocalMap,
@@ -237,7 +237,7 @@ class RadarOdometry:
                                 dt, cov_step=self._motion_model_covariance(dt))
 
         reg_cfg = cfg.registration
-        threshold = self.threshold.value(planar=not np.any(xyz[:, 2]), spacing_m=self.budget.voxel_m)
+        threshold = self.threshold.value(planar=is_planar(xyz), spacing_m=self.budget.voxel_m)
         result = register_points(
             xyz, self.local_map, T_pred, threshold,
             max_iterations=reg_cfg.max_iterations, convergence_m=reg_cfg.convergence_m,
