@@ -80,3 +80,27 @@ def test_numba_icp_equals_the_python_loop():
     # far from the map: both report failure
     far = register_points(source + 1000.0, local_map, np.eye(4), 0.5, backend="numba")
     assert not far.ok and not register_points(source + 1000.0, local_map, np.eye(4), 0.5, backend="python").ok
+
+
+def test_local_map_background_grid_equals_the_synchronous_one():
+    """add(..., radius_hint_m) builds the next grid on a worker thread; the registration sees the same map and gives
+    the same pose as with the grid built on demand, also when a later search needs a larger radius."""
+    from super4dr_core.geometry import transform_points
+    from super4dr_core.odometry.geometric import LocalMap, register_points
+    from super4dr_core.sim import simple_world
+
+    scans, truth = simple_world.scans(30, seed=3)
+    eager, lazy = LocalMap(8), LocalMap(8)  # a short window: scans leave it while the grid is rebuilt
+    for k in range(1, 30):
+        source = scans[k].xyz.astype(np.float64)
+        for threshold in (0.5, 2.0):  # 2.0 exceeds the hinted radius: that grid is rebuilt on demand
+            a = register_points(source, eager, truth[k], threshold) if len(eager) else None
+            b = register_points(source, lazy, truth[k], threshold) if len(lazy) else None
+            if a is not None:
+                np.testing.assert_array_equal(a.T, b.T)
+                assert a.correspondences == b.correspondences
+        points = transform_points(truth[k], source)
+        eager.add(points, radius_hint_m=0.5)
+        lazy.add(points)
+    np.testing.assert_array_equal(eager.points, lazy.points)
+    assert len(eager.points) == sum(len(s.xyz) for s in scans[22:30])

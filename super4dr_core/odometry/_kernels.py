@@ -8,7 +8,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def bounds(points):
     """Per-axis min and max of (M, 3) points in one pass."""
     lo = points[0].copy()
@@ -23,7 +23,7 @@ def bounds(points):
     return lo, hi
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def grid_build(points, origin, cell, dims):
     n = points.shape[0]
     ncell = dims[0] * dims[1] * dims[2]

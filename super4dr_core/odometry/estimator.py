@@ -262,7 +262,9 @@ class RadarOdometry:
         if ego is not None and ego.valid and dt > 0:
             T, message = self._fuse_doppler(T, result.covariance[:3, :3], ego, dt)
         self.threshold.update(invert(T_pred) @ T, float(np.median(np.linalg.norm(xyz, axis=1))))
-        self.local_map.add(transform_points(T, xyz))
+        # the next scan's grid is built in the background, for the threshold this scan's update leads to
+        self.local_map.add(transform_points(T, xyz),
+                           radius_hint_m=self.threshold.value(planar=is_planar(xyz), spacing_m=self.budget.voxel_m))
         return self._commit(OdometryStep(T_odom_radar=T, status="registered", message=message,
                                          correspondences=result.correspondences, points_radar=xyz, **base), dt,
                             cov_step=cov_step)

@@ -8,6 +8,7 @@ a robust triangular kernel for the outliers of sparse radar.
 from __future__ import annotations
 
 from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Literal
 
@@ -15,7 +16,7 @@ import numpy as np
 
 from super4dr_core.geometry import rotation_angle_rad, transform_points, weighted_kabsch
 from super4dr_core.odometry.config import PreprocessConfig, RegistrationConfig
-from super4dr_core.odometry.nn_grid import VoxelGrid, build_grid, query_grid
+from super4dr_core.odometry.nn_grid import VoxelGrid, build_grid, build_grid_async, query_grid
 
 
 def preprocess_mask(xyz: np.ndarray, config: PreprocessConfig) -> np.ndarray:
@@ -198,33 +199,49 @@ class AdaptiveThreshold:
 class LocalMap:
     """The last `max_scans` registered scans in the odom frame, searchable by fixed-radius nearest neighbour.
 
-    The voxel grid over them is rebuilt lazily after each added scan (O(points), well under a millisecond).
+    The voxel grid over them is rebuilt after each added scan (O(points): about 7 ms at 200k points, the window
+    of 5,000-point scans). With `add(..., radius_hint_m=r)` the points are sorted into it on a worker thread (a
+    numba kernel that releases the GIL), off the critical path: while the node publishes and waits for the next
+    scan; `grid()` only waits for it if it has not finished. The result is the same grid either way.
     """
 
     def __init__(self, max_scans: int) -> None:
         self.scans: deque[np.ndarray] = deque(maxlen=max_scans)
         self._points: np.ndarray | None = None
         self._grid: VoxelGrid | None = None
+        self._pending: Future | None = None
 
     def __len__(self) -> int:
         return len(self.scans)
 
     def clear(self) -> None:
         self.scans.clear()
-        self._points, self._grid = None, None
+        self._points, self._grid, self._pending = None, None, None
 
-    def add(self, points_odom: np.ndarray) -> None:
+    def add(self, points_odom: np.ndarray, radius_hint_m: float = 0.0) -> None:
+        """Append a scan (the oldest leaves past max_scans); radius_hint_m > 0: build the grid for searches up to
+        that radius in the background now."""
         self.scans.append(np.asarray(points_odom, dtype=np.float64))
-        self._points, self._grid = None, None
+        self._points, self._grid, self._pending = None, None, None
+        if radius_hint_m > 0:
+            self._points = np.concatenate(list(self.scans))
+            self._pending = _builder().submit(build_grid_async(self._points, radius_hint_m))
+
+    def _collect(self) -> None:
+        if self._pending is not None:
+            self._grid = self._pending.result()
+            self._pending = None
 
     @property
     def points(self) -> np.ndarray:
+        self._collect()
         if self._points is None:
             self._points = np.concatenate(list(self.scans)) if self.scans else np.zeros((0, 3))
         return self._points
 
     def grid(self, radius_m: float) -> VoxelGrid:
         """The voxel grid over the window, usable for searches up to radius_m."""
+        self._collect()
         if self._grid is None or self._grid.cell_m < radius_m:
             self._grid = build_grid(self.points, radius_m)
         return self._grid
@@ -233,3 +250,14 @@ class LocalMap:
         """Distance (N,) to the nearest map point (inf beyond max_distance_m) and that point (N, 3)."""
         d, idx = query_grid(self.grid(max_distance_m), points, max_distance_m)
         return d, self.points[np.maximum(idx, 0)]
+
+
+_BUILDER: ThreadPoolExecutor | None = None
+
+
+def _builder() -> ThreadPoolExecutor:
+    """One worker thread per process for the local maps' background grid builds."""
+    global _BUILDER
+    if _BUILDER is None:
+        _BUILDER = ThreadPoolExecutor(max_workers=1, thread_name_prefix="super4dr-local-map")
+    return _BUILDER

@@ -7,6 +7,7 @@ exact, not approximate. Built by counting sort in O(M), queried in O(N * points 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -28,10 +29,18 @@ class VoxelGrid:
 
 def build_grid(points: np.ndarray, min_cell_m: float) -> VoxelGrid:
     """Grid over points (M, 3) with cells >= min_cell_m, enlarged until there are at most 4 M + 8 cells."""
+    return build_grid_async(points, min_cell_m)()
+
+
+def build_grid_async(points: np.ndarray, min_cell_m: float) -> Callable[[], VoxelGrid]:
+    """`build_grid` in two parts: the layout (bounds and cell size) now, and a function that sorts the points into
+    it and returns the grid. That function only calls a numba kernel that releases the GIL, so a worker thread can
+    run it beside Python code with no wait for the interpreter (GIL switches cost up to 5 ms each)."""
     pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
     if len(pts) == 0:
-        return VoxelGrid(pts, np.zeros(0, np.int64), np.zeros(2, np.int64), np.zeros(3), np.ones(3, np.int64),
-                         float(min_cell_m))
+        empty = VoxelGrid(pts, np.zeros(0, np.int64), np.zeros(2, np.int64), np.zeros(3), np.ones(3, np.int64),
+                          float(min_cell_m))
+        return lambda: empty
     from super4dr_core.odometry import _kernels
 
     lo, hi = _kernels.bounds(pts)
@@ -41,8 +50,12 @@ def build_grid(points: np.ndarray, min_cell_m: float) -> VoxelGrid:
     while np.prod(dims) > _MAX_CELLS_PER_POINT * len(pts) + 8:
         cell *= 1.25
         dims = np.floor(extent / cell).astype(np.int64) + 1
-    start, order, sorted_pts = _kernels.grid_build(pts, lo, cell, dims)
-    return VoxelGrid(sorted_pts, order, start, lo, dims, cell)
+
+    def finish() -> VoxelGrid:
+        start, order, sorted_pts = _kernels.grid_build(pts, lo, cell, dims)
+        return VoxelGrid(sorted_pts, order, start, lo, dims, cell)
+
+    return finish
 
 
 def query_grid(grid: VoxelGrid, queries: np.ndarray, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
