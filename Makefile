@@ -9,7 +9,7 @@ PROJECT_SOURCES := $(shell find super4dr_core super4dr_ros msg_adapters -name '*
 	$(wildcard config/* launch/* scripts/* resource/*) setup.py setup.cfg package.xml
 DATA ?= ../shared/data/vod_radar_xyz
 
-.PHONY: setup demo test bench bench-ablation bench-loo bench-features bench-radarscenes bench-objective bench-mapping-convergence bench-mapping-ablation bench-mapping-fern clean
+.PHONY: setup demo test bench bench-soak bench-ablation bench-loo bench-features bench-radarscenes bench-objective bench-mapping-convergence bench-mapping-ablation bench-mapping-fern clean
 setup: $(VENV)/.project-stamp
 
 $(VENV)/.deps-stamp: requirements.txt
@@ -36,7 +36,11 @@ bench: setup
 	$(ROSENV) && $(PY) bench/bench_odometry.py --data $(DATA) && $(PY) bench/bench_node_latency.py && $(PY) bench/bench_cold_start.py \
 		&& $(PY) bench/bench_dense.py \
 		&& $(PY) bench/bench_simulate.py \
-		&& $(PY) bench/bench_mapping.py --speed --quality
+		&& $(PY) bench/bench_mapping.py --speed --quality \
+		&& $(PY) bench/bench_soak.py && $(PY) bench/bench_soak.py --mode learned
+
+bench-soak: setup  # 10 minutes of 15 Hz x 5,000-point scans + 10 Hz images into both nodes, geometric then learned (22 min)
+	$(ROSENV) && $(PY) bench/bench_soak.py && $(PY) bench/bench_soak.py --mode learned
 
 bench-ablation: setup  # the loss ablation (trains 7 networks, one epoch each: about 35 min)
 	$(ROSENV) && $(PY) bench/bench_loss_ablation.py --data $(DATA)

@@ -60,7 +60,8 @@ super4dr_odometry:
     map:
       voxel_size_m: 0.3
       max_voxels: 200000          # bounded memory: farthest voxels go first
-      publish_period_s: 1.0
+      publish_period_s: 1.0        # map and path, to subscribers only
+      path_max_poses: 2000        # the published path, evenly thinned over the whole run (0: every pose)
     output:
       dir: out/odometry           # ~/save_map writes map.ply, trajectory.tum, config.yaml here
     input:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import array
 import importlib
 from typing import Any, Protocol
 
@@ -31,8 +32,11 @@ class RclpyFactory:
         return cls(**fields)
 
     def uint8_array(self, data: np.ndarray) -> Any:
-        # rclpy converts bytes to array('B') in C; a numpy array would be iterated element by element.
-        return np.ascontiguousarray(data, dtype=np.uint8).tobytes()
+        # array('B') is what rclpy stores: its setter takes it as is (1.6 ms for a 2.4 MB cloud; bytes are
+        # converted, 7.5 ms; a numpy array would be iterated element by element)
+        out = array.array("B")
+        out.frombytes(np.ascontiguousarray(data, dtype=np.uint8).tobytes())
+        return out
 
 
 class RosbagsFactory:

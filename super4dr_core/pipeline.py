@@ -54,6 +54,13 @@ class MapConfig:
     voxel_size_m: float = 0.3
     max_voxels: int = 200_000
     publish_period_s: float = 1.0
+    # the published path (nav_msgs/Path) keeps at most this many poses over the whole run, evenly thinned as it
+    # grows (0: every pose); the full-rate trajectory is in ~/save_map's trajectory.tum
+    path_max_poses: int = 2000
+
+    def validate(self) -> None:
+        if self.path_max_poses < 0:
+            raise ConfigError("map.path_max_poses must be >= 0 (0: no bound)")
 
 
 @dataclass

@@ -46,6 +46,36 @@ class SkipCounter:
         return gap
 
 
+class StridedHistory:
+    """At most `max_items` items spread over the whole history (0: no bound): every item until it is full, then
+    every other one is dropped and only every 2nd (4th, ...) new one is kept; `items()` always ends with the newest.
+    For the published path: a Path of 9,000 poses (10 min at 15 Hz) took 105 ms to serialize, once a second."""
+
+    def __init__(self, max_items: int) -> None:
+        self.max_items = max_items
+        self.clear()
+
+    def clear(self) -> None:
+        self._kept: list[Any] = []
+        self._seen = 0
+        self.stride = 1
+        self._newest: Any = None
+
+    def append(self, item: Any) -> None:
+        self._newest = item
+        if self._seen % self.stride == 0:
+            self._kept.append(item)
+            if self.max_items and len(self._kept) > self.max_items:
+                self._kept = self._kept[::2]
+                self.stride *= 2
+        self._seen += 1
+
+    def items(self) -> list[Any]:
+        if self._kept and self._kept[-1] is not self._newest:
+            return [*self._kept, self._newest]
+        return list(self._kept)
+
+
 def spin_node(make: Callable[[], Any], name: str, args: list[str] | None = None) -> None:
     """Init, build the node, spin until Ctrl-C; a configuration error stops it with one line and exit code 2."""
     rclpy.init(args=args)

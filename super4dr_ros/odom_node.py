@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
@@ -18,7 +20,7 @@ from super4dr_core.geometry import adjoint, invert
 from super4dr_core.pipeline import OdometryPipeline
 from super4dr_core.warmup import warm_up
 from super4dr_ros.config import OdomNodeConfig
-from super4dr_ros.node_common import SkipCounter, decode_scan, input_qos, spin_node
+from super4dr_ros.node_common import SkipCounter, StridedHistory, decode_scan, input_qos, spin_node
 from super4dr_ros.params import declare_config
 from super4dr_ros.procs import READY
 
@@ -31,8 +33,7 @@ class OdomNode(Node):
         self.config: OdomNodeConfig = declare_config(self, OdomNodeConfig)
         self.pipeline = OdometryPipeline(self.config)
         self._warned_xyz_only = False
-        self._path = Path()  # grows by one PoseStamped per scan; rebuilding it each period would stall the executor
-        self._path.header.frame_id = self.config.frames.odom
+        self._path = StridedHistory(self.config.map.path_max_poses)  # PoseStamped, thinned over the whole run
         frames = self.config.frames
 
         # best effort: depth 1, so a node that falls behind takes the newest scan (no queue, bounded latency) and
@@ -50,8 +51,8 @@ class OdomNode(Node):
         self.map_pub = self.create_publisher(PointCloud2, "map", latched)
         self.create_service(Trigger, "~/reset", self.on_reset)
         self.create_service(Trigger, "~/save_map", self.on_save_map)
-        if self.config.map.publish_period_s > 0:
-            self.create_timer(self.config.map.publish_period_s, self.publish_map_and_path)
+        self._map_published = -np.inf  # time.monotonic() of the last map and path publication
+        self._timings: list[tuple[float, float]] = []  # per scan since the last report: ms to /odom, ms in all
         self.tf_broadcaster = None
         try:
             from tf2_ros import TransformBroadcaster
@@ -69,6 +70,7 @@ class OdomNode(Node):
         )
 
     def on_cloud(self, msg: PointCloud2, info: dict) -> None:
+        t0 = time.perf_counter()
         self._skips.update(msg.header.frame_id, info)
         scan = decode_scan(self, msg, self.config.fields)
         if scan is None:
@@ -79,12 +81,20 @@ class OdomNode(Node):
                                       "rejection are off (xyz-only odometry)")
         T_odom_base, step = self.pipeline.register(scan)
         if step.time_reset:
-            self._path.poses = []
+            self._path.clear()
             self.get_logger().warning("time went backwards (looped bag?): odometry reset")
         if step.status in ("skipped", "motion_model"):
             self.get_logger().warning(f"scan at {scan.stamp_ns * 1e-9:.3f} s: {step.message}")
         self.publish_odometry(step.stamp_ns, T_odom_base, step.covariance, step.twist_covariance)
+        t_odom = time.perf_counter()
         self.pipeline.integrate(T_odom_base, step)  # after publishing: the map is not on the latency path
+        period = self.config.map.publish_period_s
+        if period > 0 and time.monotonic() - self._map_published >= period:
+            # here, right after a scan, not on a timer: the cost (a 200,000-point map: 10-40 ms) falls in the gap
+            # before the next scan instead of delaying it; the map only changes with scans, and it is latched
+            self._map_published = time.monotonic()
+            self.publish_map_and_path()
+        self._timings.append((1e3 * (t_odom - t0), 1e3 * (time.perf_counter() - t0)))
 
     def publish_odometry(self, stamp_ns: int, T_odom_base: np.ndarray, cov_radar: np.ndarray,
                          twist_cov_radar: np.ndarray | None = None) -> None:
@@ -107,8 +117,7 @@ class OdomNode(Node):
         self.odom_pub.publish(msg)
         pose = PoseStamped()
         pose.header, pose.pose = msg.header, msg.pose.pose
-        self._path.poses.append(pose)
-        self._path.header.stamp = msg.header.stamp
+        self._path.append(pose)
         if self.tf_broadcaster is not None:
             from geometry_msgs.msg import TransformStamped
 
@@ -131,23 +140,33 @@ class OdomNode(Node):
         status = DiagnosticStatus(level=DiagnosticStatus.WARN if new else DiagnosticStatus.OK,
                                   name=f"{self.get_name()}: radar input", hardware_id=self.config.frames.base,
                                   message=f"skipping {new}/s" if new else "keeping up")
+        timings = np.asarray(self._timings).reshape(-1, 2)
+        self._timings = []
+        odom_ms, scan_ms = (timings.max(0) if len(timings) else (0.0, 0.0))
         status.values = [KeyValue(key=k, value=str(v)) for k, v in (
             ("received", skips.received), ("skipped", skips.skipped), ("skipped_per_s", new),
+            ("scans_last_s", len(timings)), ("max_ms_to_odom", f"{odom_ms:.1f}"), ("max_ms_per_scan", f"{scan_ms:.1f}"),
             ("topic", self.resolve_topic_name("radar/points")), ("qos", self.config.input.qos))]
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()
         self.diagnostics_pub.publish(array)
 
     def publish_map_and_path(self) -> None:
+        """Both only to subscribers (a late subscriber of the latched map gets it after the next scan)."""
         stamps = self.pipeline.stamps_ns
         if not stamps:
             return
-        self.map_pub.publish(xyz_to_pointcloud2(self.pipeline.map.points(), stamps[-1], self.config.frames.odom))
-        self.path_pub.publish(self._path)
+        if self.map_pub.get_subscription_count():
+            self.map_pub.publish(xyz_to_pointcloud2(self.pipeline.map.points(), stamps[-1], self.config.frames.odom))
+        if self.path_pub.get_subscription_count():
+            path = Path(poses=self._path.items())
+            path.header.frame_id = self.config.frames.odom
+            path.header.stamp = path.poses[-1].header.stamp if path.poses else path.header.stamp
+            self.path_pub.publish(path)
 
     def on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self.pipeline.reset()
-        self._path.poses = []
+        self._path.clear()
         response.success, response.message = True, "odometry and map reset"
         self.get_logger().info("reset by service call")
         return response

@@ -22,10 +22,27 @@ def test_bounded_memory_keeps_the_nearest_voxels():
     for k in range(10):
         m.add(np.stack([np.arange(50) + 50.0 * k, np.zeros(50), np.zeros(50)], 1) + 0.5,
               sensor_position=np.array([50.0 * k + 25, 0, 0]))
-    assert len(m) == 100
+    assert 90 <= len(m) <= 100  # past 100 it shrinks to 90
     assert m.points()[:, 0].min() >= 400  # the first scans' voxels, farthest from the sensor, are gone
     m.add(np.array([[1000.5, 0.5, 0.5]]), sensor_position=np.array([1000.0, 0, 0]))
-    assert len(m) == 100 and np.isclose(m.points()[:, 0], 1000.5).any()
+    assert 90 <= len(m) <= 100 and np.isclose(m.points()[:, 0], 1000.5).any()
+
+
+def test_merge_equals_the_obvious_per_voxel_mean():
+    """Many adds with overlapping voxels, negative coordinates included: the same voxel means as a dict of sums."""
+    rng = np.random.default_rng(1)
+    m = VoxelMap(voxel_size_m=0.5)
+    sums: dict[tuple, np.ndarray] = {}
+    for k in range(20):
+        pts = rng.normal(scale=3.0, size=(200, 3)) + [k * 0.5, -k * 0.3, 0.0]
+        m.add(pts)
+        for p in pts:
+            key = tuple(np.floor(p / 0.5).astype(int))
+            sums[key] = sums.get(key, np.zeros(4)) + np.r_[p, 1.0]
+    ref = np.array(sorted(tuple(v[:3] / v[3]) for v in sums.values()))
+    got = np.array(sorted(map(tuple, m.points())))
+    assert len(m) == len(sums)
+    np.testing.assert_allclose(got, ref, atol=1e-12)
 
 
 def test_ply_roundtrip(tmp_path):

@@ -5,11 +5,18 @@ from __future__ import annotations
 import numpy as np
 
 
+_OFFSET = 1 << 20  # voxel indices are packed into one int64 key, 21 bits per axis: +-2^20 voxels from the origin
+
+
 class VoxelMap:
     """Voxel-hash map of points in the odom frame.
 
     Each voxel keeps the running mean of its points. When more than `max_voxels` are occupied, the voxels farthest
-    from the latest sensor position are dropped, so memory stays bounded on long runs.
+    from the latest sensor position are dropped down to 90 % of `max_voxels` (so that a drive into new ground
+    does not pay for that on every scan), and memory stays bounded on long runs. The voxels are kept as arrays
+    sorted by a packed int64 key: an insert is a vectorised merge, O(voxels) with no Python loop (a dict of
+    200,000 voxels cost 115 ms per 1,500-point scan once full). Voxel indices must stay within +-2^20 of the
+    origin (+-315 km at 0.3 m).
     """
 
     def __init__(self, voxel_size_m: float = 0.3, max_voxels: int = 200_000) -> None:
@@ -17,56 +24,50 @@ class VoxelMap:
             raise ValueError("VoxelMap needs voxel_size_m > 0 and max_voxels >= 1")
         self.voxel_size_m = float(voxel_size_m)
         self.max_voxels = int(max_voxels)
-        self._index: dict[tuple[int, int, int], int] = {}
-        self._sum = np.zeros((0, 3))
-        self._count = np.zeros(0, dtype=np.int64)
+        self.clear()
 
     def __len__(self) -> int:
-        return len(self._index)
+        return len(self._keys)
 
     def clear(self) -> None:
-        self._index.clear()
+        self._keys = np.zeros(0, dtype=np.int64)
         self._sum = np.zeros((0, 3))
         self._count = np.zeros(0, dtype=np.int64)
+
+    def _pack(self, pts: np.ndarray) -> np.ndarray:
+        ijk = np.floor(pts / self.voxel_size_m).astype(np.int64)
+        if len(ijk) and np.abs(ijk).max() >= _OFFSET:
+            raise ValueError(f"points beyond +-{_OFFSET * self.voxel_size_m / 1000:.0f} km of the map origin")
+        ijk += _OFFSET
+        return (ijk[:, 0] << 42) | (ijk[:, 1] << 21) | ijk[:, 2]
 
     def add(self, points_odom: np.ndarray, sensor_position: np.ndarray | None = None) -> None:
         """Insert (N, 3) points; `sensor_position` (3,) decides which voxels go when the map is full."""
         pts = np.asarray(points_odom, dtype=np.float64).reshape(-1, 3)
         if len(pts) == 0:
             return
-        keys = np.floor(pts / self.voxel_size_m).astype(np.int64)
-        uniq, inverse = np.unique(keys, axis=0, return_inverse=True)
-        sums = np.zeros((len(uniq), 3))
-        np.add.at(sums, inverse.reshape(-1), pts)
-        counts = np.bincount(inverse.reshape(-1), minlength=len(uniq))
-        slots = np.empty(len(uniq), dtype=np.int64)
-        new_rows = []
-        for i, key in enumerate(map(tuple, uniq.tolist())):
-            slot = self._index.get(key)
-            if slot is None:
-                slot = len(self._count) + len(new_rows)
-                self._index[key] = slot
-                new_rows.append(i)
-            slots[i] = slot
-        if new_rows:
-            self._sum = np.concatenate([self._sum, np.zeros((len(new_rows), 3))])
-            self._count = np.concatenate([self._count, np.zeros(len(new_rows), dtype=np.int64)])
-        np.add.at(self._sum, slots, sums)
-        np.add.at(self._count, slots, counts)
-        if len(self._index) > self.max_voxels:
+        keys, inverse = np.unique(self._pack(pts), return_inverse=True)
+        inverse = inverse.reshape(-1)
+        sums = np.stack([np.bincount(inverse, weights=pts[:, r], minlength=len(keys)) for r in range(3)], 1)
+        counts = np.bincount(inverse, minlength=len(keys))
+        pos = np.searchsorted(self._keys, keys)
+        found = self._keys[np.minimum(pos, max(len(self._keys) - 1, 0))] == keys if len(self._keys) else \
+            np.zeros(len(keys), bool)
+        self._sum[pos[found]] += sums[found]
+        self._count[pos[found]] += counts[found]
+        new = ~found
+        if new.any():  # np.insert at the (sorted) positions keeps the keys sorted
+            self._keys = np.insert(self._keys, pos[new], keys[new])
+            self._sum = np.insert(self._sum, pos[new], sums[new], axis=0)
+            self._count = np.insert(self._count, pos[new], counts[new])
+        if len(self._keys) > self.max_voxels:
             self._shrink(pts.mean(0) if sensor_position is None else np.asarray(sensor_position, np.float64))
 
     def _shrink(self, center: np.ndarray) -> None:
-        pts = self.points()
-        keep = np.argsort(np.linalg.norm(pts - center, axis=1))[: self.max_voxels]
-        keep.sort()
-        keys = list(self._index.keys())
-        slots = np.fromiter(self._index.values(), dtype=np.int64, count=len(keys))
-        remap = -np.ones(len(self._count), dtype=np.int64)
-        remap[keep] = np.arange(len(keep))
-        self._index = {k: int(remap[s]) for k, s in zip(keys, slots) if remap[s] >= 0}
-        self._sum = self._sum[keep]
-        self._count = self._count[keep]
+        target = self.max_voxels - self.max_voxels // 10
+        d = np.linalg.norm(self.points() - center, axis=1)
+        keep = np.sort(np.argpartition(d, target - 1)[:target])  # sorted indices: the keys stay sorted
+        self._keys, self._sum, self._count = self._keys[keep], self._sum[keep], self._count[keep]
 
     def points(self) -> np.ndarray:
         """(M, 3) voxel means."""
