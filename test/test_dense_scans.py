@@ -62,3 +62,27 @@ def test_dense_scans_are_tracked_within_the_budget():
     budget, full = metrics[1500], metrics[0]
     assert budget.t_rel < 1.3 * full.t_rel + 0.003 and budget.r_rel < 1.3 * full.r_rel + 0.01, metrics
     assert budget.t_rel < 0.03, metrics
+
+
+def test_the_network_gets_dense_scans_thinned_to_the_budget():
+    """Learned mode: the network's input is thinned like the registration's (its DBSCAN alone took 37 ms on 5,000
+    points); scans within the budget reach it whole."""
+    from pathlib import Path
+
+    from super4dr_core.sim import simple_world
+
+    ckpt = Path(__file__).resolve().parents[1] / "super4dr_core" / "odometry" / "models" / "vod_xyz.pt"
+    odo = RadarOdometry(from_dict(OdometryConfig, {"model": {"path": str(ckpt)}, "preprocess": {"max_points": 400}}))
+    seen: list[int] = []
+    step = odo.learned.step
+    odo.learned.step = lambda scan, guess: (seen.append(len(scan)), step(scan, guess))[1]
+    scans, _ = simple_world.scans(4, seed=0)
+    for s in scans:
+        odo.register_scan(s)
+    sparse_n = [len(s) for s in scans]
+    dense = s.select(np.repeat(np.arange(len(s)), 8))  # 8x the points
+    dense.xyz = dense.xyz + np.random.default_rng(0).normal(scale=0.2, size=dense.xyz.shape).astype(np.float32)
+    dense.stamp_ns += 100_000_000
+    odo.register_scan(dense)
+    assert seen[:4] == sparse_n and max(sparse_n) <= 400  # within the budget: whole
+    assert len(dense) > 400 and 0 < seen[4] <= 400

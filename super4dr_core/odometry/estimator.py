@@ -76,6 +76,7 @@ class RadarOdometry:
         self.local_map = LocalMap(self.config.registration.local_map_scans)
         self.threshold = AdaptiveThreshold(self.config.registration)
         self.budget = PointBudget(self.config.preprocess.max_points)
+        self.net_budget = PointBudget(self.config.preprocess.max_points)  # the network's input: its own ladder
         self.poses: list[np.ndarray] = []
         self.stamps_ns: list[int] = []
         self.covariance = covariance_floor()
@@ -218,7 +219,10 @@ class RadarOdometry:
                 xyz = xyz[~dynamic_mask(xyz, rrv, reference, cfg.doppler.dynamic_threshold_mps)]
         xyz = xyz[self.budget(xyz)]
         if self.learned is not None:  # the network's step from the constant-velocity guess replaces it
-            delta_pred = self.learned.step(scan, delta_pred if self.poses else None)  # identity for the first
+            # dense scans are thinned for it like the registration's input (its DBSCAN took 37 ms on 5,000
+            # points; the network samples 256 of them anyway); scans within the budget pass unchanged
+            net_scan = scan.select(self.net_budget(scan.xyz))
+            delta_pred = self.learned.step(net_scan, delta_pred if self.poses else None)  # identity for the first
         if ego is not None and ego.valid and dt > 0:
             delta_pred[:3, 3] = ego.velocity_mps * dt
         T_pred = self.last_pose @ delta_pred
