@@ -51,8 +51,8 @@ class VoxelMap:
         sums = np.stack([np.bincount(inverse, weights=pts[:, r], minlength=len(keys)) for r in range(3)], 1)
         counts = np.bincount(inverse, minlength=len(keys))
         pos = np.searchsorted(self._keys, keys)
-        found = self._keys[np.minimum(pos, max(len(self._keys) - 1, 0))] == keys if len(self._keys) else \
-            np.zeros(len(keys), bool)
+        found = pos < len(self._keys)
+        found[found] = self._keys[pos[found]] == keys[found]
         self._sum[pos[found]] += sums[found]
         self._count[pos[found]] += counts[found]
         new = ~found

@@ -241,7 +241,8 @@ class RadarOdometry:
                                 dt, cov_step=self._motion_model_covariance(dt))
 
         reg_cfg = cfg.registration
-        threshold = self.threshold.value(planar=is_planar(xyz), spacing_m=self.budget.voxel_m)
+        planar = is_planar(xyz)
+        threshold = self.threshold.value(planar=planar, spacing_m=self.budget.voxel_m)
         result = register_points(
             xyz, self.local_map, T_pred, threshold,
             max_iterations=reg_cfg.max_iterations, convergence_m=reg_cfg.convergence_m,
@@ -268,7 +269,7 @@ class RadarOdometry:
         self.threshold.update(invert(T_pred) @ T, float(np.median(np.linalg.norm(xyz, axis=1))))
         # the next scan's grid is built in the background, for the threshold this scan's update leads to
         self.local_map.add(transform_points(T, xyz),
-                           radius_hint_m=self.threshold.value(planar=is_planar(xyz), spacing_m=self.budget.voxel_m))
+                           radius_hint_m=self.threshold.value(planar=planar, spacing_m=self.budget.voxel_m))
         return self._commit(OdometryStep(T_odom_radar=T, status="registered", message=message,
                                          correspondences=result.correspondences, points_radar=xyz, **base), dt,
                             cov_step=cov_step)
