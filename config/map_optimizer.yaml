@@ -16,9 +16,9 @@ super4dr_map_optimizer:
       max_pose_gap_s: 0.5           # images and scans in longer odometry gaps are dropped
       min_range_m: 1.0              # radar points kept for the map
       max_range_m: 80.0
-    spool_dir: out/map_optimizer/spool   # keyframes + scans land here as they arrive; a restart resumes it
+    spool_dir: $ROS_HOME/super4dr/map_optimizer/spool  # keyframes + scans land here as they arrive; a restart resumes it
     spool_max_bytes: 2000000000          # the spool's bound: past it the oldest scans go, then the oldest keyframes
-    output_dir: out/map_optimizer        # each ~/optimize call writes job_<n>/ here
+    output_dir: $ROS_HOME/super4dr/map_optimizer  # each ~/optimize call writes job_<n>/ here
     map_voxel_m: 0.3
     max_keyframes: 0                # keyframes handed to a job, evenly picked (0: all)
     status_period_s: 1.0            # ~/status (diagnostic_msgs/DiagnosticArray) period

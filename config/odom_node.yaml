@@ -63,6 +63,6 @@ super4dr_odometry:
       publish_period_s: 1.0        # map and path, to subscribers only
       path_max_poses: 2000        # the published path, evenly thinned over the whole run (0: every pose)
     output:
-      dir: out/odometry           # ~/save_map writes map.ply, trajectory.tum, config.yaml here
+      dir: $ROS_HOME/super4dr/odometry  # ~/save_map writes map.ply, trajectory.tum, config.yaml here
     input:
       qos: sensor_data            # best effort (matches any driver); 'reliable' for lossless bag replay

@@ -15,13 +15,13 @@ class FieldConfig:
     An explicit name that is absent from a cloud gives None for that feature, like a missing alias.
     """
 
-    x: str = "x"
-    y: str = "y"
-    z: str = "z"
-    velocity: str = ""
-    rcs: str = ""
-    velocity_aliases: tuple[str, ...] = VELOCITY_ALIASES
-    rcs_aliases: tuple[str, ...] = RCS_ALIASES
+    x: str = "x"  # PointCloud2 field of the x coordinate
+    y: str = "y"  # PointCloud2 field of the y coordinate
+    z: str = "z"  # PointCloud2 field of the z coordinate (absent: a 2-D radar, z = 0)
+    velocity: str = ""  # the radial-velocity field (empty: the first of velocity_aliases the cloud has)
+    rcs: str = ""  # the RCS / intensity field (empty: the first of rcs_aliases the cloud has)
+    velocity_aliases: tuple[str, ...] = VELOCITY_ALIASES  # radial-velocity field names tried in order
+    rcs_aliases: tuple[str, ...] = RCS_ALIASES  # RCS field names tried in order
 
     def resolve(self, available: list[str]) -> tuple[str | None, str | None]:
         """Names of the velocity and RCS fields among `available` (exact match first, then case-insensitive)."""

@@ -2,15 +2,45 @@
 
 from __future__ import annotations
 
+import ast
 import dataclasses
+import inspect
+import io
+import os
+import textwrap
+import tokenize
 import types
 import typing
+from functools import cache
 from pathlib import Path
 from typing import Any, TypeVar
 
 from super4dr_core.errors import ConfigError
 
 C = TypeVar("C")
+
+
+def bounded(default: float, lo: float | None = None, hi: float | None = None) -> Any:
+    """A numeric config field with an inclusive range [lo, hi] (None: open): checked by `from_dict` and given to
+    the ROS parameter descriptors (`ros2 param describe`, `ros2 param set` refuses a value outside)."""
+    return dataclasses.field(default=default, metadata={"range": (lo, hi)})
+
+
+def expand_path(path: str | Path) -> Path:
+    """An output location as an absolute path: `$ROS_HOME` (ROS's convention, default ~/.ros), other
+    environment variables and `~` expanded; a relative path is relative to the working directory."""
+    text = str(path).replace("$ROS_HOME", os.environ.get("ROS_HOME") or "~/.ros")
+    return Path(os.path.expanduser(os.path.expandvars(text))).absolute()
+
+
+def range_error(name: str, value: Any, bounds: tuple[float | None, float | None]) -> str | None:
+    """Why `value` is outside the inclusive `bounds` of a `bounded` field (None: inside, or not a number)."""
+    lo, hi = bounds
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        return None
+    if (lo is not None and value < lo) or (hi is not None and value > hi):
+        return f"{name} must be in [{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}], got {value!r}"
+    return None
 
 
 def _is_config(tp: Any) -> bool:
@@ -67,6 +97,10 @@ def from_dict(cls: type[C], data: dict[str, Any] | None, *, prefix: str = "") ->
     if unknown:
         raise ConfigError(f"unknown config key(s) {[prefix + u for u in unknown]}; known: {sorted(names)}")
     kwargs = {k: _coerce(v, hints[k], prefix + k) for k, v in data.items()}
+    for f in dataclasses.fields(cls):
+        error = range_error(prefix + f.name, kwargs.get(f.name), f.metadata.get("range", (None, None)))
+        if error:
+            raise ConfigError(error)
     obj = cls(**kwargs)
     validate = getattr(obj, "validate", None)
     if validate is not None:
@@ -132,3 +166,78 @@ def dump_yaml(obj: Any, path: str | Path) -> None:
     import yaml
 
     Path(path).write_text(yaml.safe_dump(to_dict(obj), sort_keys=False))
+
+
+@dataclasses.dataclass(frozen=True)
+class ParamSpec:
+    """One leaf of a config, by its dotted name: what a ROS parameter descriptor and a usage text need."""
+
+    name: str
+    default: Any
+    kind: str  # bool, int, float, str, float_list, int_list, str_list
+    description: str
+    choices: tuple[str, ...] = ()  # a Literal's values
+    range: tuple[float | None, float | None] = (None, None)
+
+
+@cache
+def field_docs(cls: type) -> dict[str, str]:
+    """The comment that documents each field of dataclass `cls` (and its dataclass bases): the one at the end of
+    its line, else the block of comment lines right above it (the source is the documentation)."""
+    docs: dict[str, str] = {}
+    for klass in reversed([k for k in cls.__mro__ if dataclasses.is_dataclass(k)]):
+        try:
+            src = textwrap.dedent(inspect.getsource(klass))
+        except (OSError, TypeError):
+            continue
+        lines = src.splitlines()
+        comments, whole_line = {}, set()
+        for tok in tokenize.generate_tokens(io.StringIO(src).readline):
+            if tok.type == tokenize.COMMENT:
+                comments[tok.start[0]] = tok.string.lstrip("#").strip()
+                if not lines[tok.start[0] - 1][:tok.start[1]].strip():
+                    whole_line.add(tok.start[0])
+        body = ast.parse(src).body[0]
+        for node in getattr(body, "body", []):
+            if not isinstance(node, ast.AnnAssign) or not isinstance(node.target, ast.Name):
+                continue
+            text = comments.get(node.end_lineno) or comments.get(node.lineno)
+            if text is None:
+                above, line = [], node.lineno - 1
+                while line in whole_line:
+                    above.insert(0, comments[line])
+                    line -= 1
+                text = " ".join(above)
+            docs[node.target.id] = text
+    return docs
+
+
+def _kind(tp: Any) -> tuple[str, tuple[str, ...]]:
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        return _kind(next(a for a in args if a is not type(None)))
+    if origin is typing.Literal:
+        return "str", tuple(str(a) for a in args)
+    if origin in (tuple, list):
+        return f"{_kind(args[0] if args else str)[0]}_list", ()
+    return {bool: "bool", int: "int", float: "float"}.get(tp, "str"), ()
+
+
+def describe(cls: type, prefix: str = "") -> list[ParamSpec]:
+    """Every leaf field of config `cls` as a ParamSpec, dotted names, defaults from `cls()`."""
+    hints = typing.get_type_hints(cls)
+    default = cls()
+    docs = field_docs(cls)
+    specs: list[ParamSpec] = []
+    for f in dataclasses.fields(cls):
+        tp = hints[f.name]
+        if _is_config(tp):
+            specs += describe(tp, prefix + f.name + ".")
+            continue
+        if typing.get_origin(tp) is dict or tp is dict:
+            continue  # free-form (e.g. a strategy's overrides): YAML only, not a parameter
+        kind, choices = _kind(tp)
+        value = getattr(default, f.name)
+        specs.append(ParamSpec(prefix + f.name, list(value) if isinstance(value, tuple) else value, kind,
+                               docs.get(f.name, ""), choices, f.metadata.get("range", (None, None))))
+    return specs

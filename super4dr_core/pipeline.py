@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from msg_adapters.fields import FieldConfig
+from super4dr_core.config import bounded
 from super4dr_core.errors import ConfigError
 from super4dr_core.geometry import invert, pose_from_xyz_quat, transform_points
 from super4dr_core.mapping.radar_map import VoxelMap
@@ -17,8 +18,8 @@ from super4dr_core.types import RadarScan, Trajectory
 
 @dataclass
 class FramesConfig:
-    odom: str = "odom"
-    base: str = "base_link"
+    odom: str = "odom"  # the odometry frame (REP 105): the first scan's base frame
+    base: str = "base_link"  # the platform frame the published pose is of
 
 
 @dataclass
@@ -26,8 +27,8 @@ class ExtrinsicsConfig:
     """Sensor extrinsics as x, y, z, qx, qy, qz, qw: T_base_radar, and T_radar_camera (optical camera frame;
     read by the map optimizer)."""
 
-    base_radar: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
-    radar_camera: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+    base_radar: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)  # T_base_radar: x y z qx qy qz qw
+    radar_camera: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)  # T_radar_camera (optical frame)
 
     def validate(self) -> None:
         for name in ("base_radar", "radar_camera"):
@@ -51,12 +52,12 @@ class ExtrinsicsConfig:
 
 @dataclass
 class MapConfig:
-    voxel_size_m: float = 0.3
-    max_voxels: int = 200_000
-    publish_period_s: float = 1.0
+    voxel_size_m: float = bounded(0.3, 0.01)  # voxel of the accumulated radar map (m)
+    max_voxels: int = bounded(200_000, 1)  # the map keeps at most this many voxels (the oldest go first)
+    publish_period_s: float = bounded(1.0, 0.0)  # map and path published at most this often (s; 0: never)
     # the published path (nav_msgs/Path) keeps at most this many poses over the whole run, evenly thinned as it
     # grows (0: every pose); the full-rate trajectory is in ~/save_map's trajectory.tum
-    path_max_poses: int = 2000
+    path_max_poses: int = bounded(2000, 0)
 
     def validate(self) -> None:
         if self.path_max_poses < 0:
@@ -65,7 +66,7 @@ class MapConfig:
 
 @dataclass
 class OutputConfig:
-    dir: str = "out/odometry"
+    dir: str = "$ROS_HOME/super4dr/odometry"  # where ~/save_map writes (created then); $ROS_HOME: ~/.ros if unset
 
 
 @dataclass

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from msg_adapters.fields import FieldConfig
+from super4dr_core.config import bounded
 from super4dr_core.mapping.config import GatherConfig, MapOptimizerConfig
 from super4dr_core.pipeline import ExtrinsicsConfig, FramesConfig, PipelineConfig
 
@@ -23,7 +24,7 @@ class OdomNodeConfig(PipelineConfig):
 
 @dataclass
 class MapNodeInputConfig:
-    qos: Literal["sensor_data", "reliable"] = "sensor_data"
+    qos: Literal["sensor_data", "reliable"] = "sensor_data"  # sensor_data: best effort, depth 5; reliable: depth 100
     image_transport: Literal["raw", "compressed", "both"] = "both"  # camera/image_raw and/or .../compressed
 
 
@@ -36,11 +37,12 @@ class MapNodeConfig:
     fields: FieldConfig = field(default_factory=FieldConfig)
     input: MapNodeInputConfig = field(default_factory=MapNodeInputConfig)
     keyframes: GatherConfig = field(default_factory=GatherConfig)
-    spool_dir: str = "out/map_optimizer/spool"  # keyframes and scans land here as they arrive (resumed on restart)
+    # keyframes and scans land here as they arrive (created with the first; resumed on restart)
+    spool_dir: str = "$ROS_HOME/super4dr/map_optimizer/spool"
     # the spool's bound on disk: past it the oldest radar scans are deleted, then the oldest keyframes (0: none)
-    spool_max_bytes: int = 2_000_000_000
-    output_dir: str = "out/map_optimizer"  # each optimization job writes <output_dir>/job_<n>/
-    map_voxel_m: float = 0.3  # the radar map handed to the optimizer (as odom_node's map)
-    max_keyframes: int = 0  # keyframes given to a job (evenly picked; 0: all)
-    status_period_s: float = 1.0
+    spool_max_bytes: int = bounded(2_000_000_000, 0)
+    output_dir: str = "$ROS_HOME/super4dr/map_optimizer"  # each optimization job writes <output_dir>/job_<n>/
+    map_voxel_m: float = bounded(0.3, 0.01)  # the radar map handed to the optimizer (as odom_node's map)
+    max_keyframes: int = bounded(0, 0)  # keyframes given to a job (evenly picked; 0: all)
+    status_period_s: float = bounded(1.0, 0.05)  # ~/status and /diagnostics published this often (s)
     optimizer: MapOptimizerConfig = field(default_factory=MapOptimizerConfig)

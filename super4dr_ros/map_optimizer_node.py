@@ -6,14 +6,16 @@ Subscribes `radar/points` (PointCloud2), `odom` (Odometry, T_odom_base), `camera
 `~/optimize` starts a job in a worker thread and answers at once with the job id and output folder;
 `~/cancel` stops the running job (what it has is exported). Topics: `~/status` (diagnostic_msgs/DiagnosticArray,
 one status with key-values state, iteration, iterations, loss, psnr_db, gaussians, its_per_s, eta_s, keyframes,
-output_dir, ...) every `status_period_s`; `~/optimized_map` (PointCloud2 x y z rgb in the odom frame,
-transient-local) when a job completes.
+output_dir, ...) every `status_period_s`, the same status on `/diagnostics` (level WARN / ERROR with the reason:
+no input, disk low, job failed); `~/optimized_map` (PointCloud2 x y z rgb in the odom frame, transient-local)
+when a job completes.
 """
 
 from __future__ import annotations
 
 import math
-from pathlib import Path
+import shutil
+import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -31,24 +33,37 @@ from msg_adapters import (
     stamp_to_ns,
     xyz_rgb_to_pointcloud2,
 )
+from super4dr_core.config import expand_path
 from super4dr_core.errors import Super4DRError
 from super4dr_core.mapping.gather import KeyframeGatherer
 from super4dr_core.mapping.job import MapJob
 from super4dr_core.mapping.spool import KeyframeSpool
 from super4dr_ros.config import MapNodeConfig
 from super4dr_ros.node_common import decode_scan, input_qos, spin_node
-from super4dr_ros.params import declare_config
+from super4dr_ros.params import NodeParameters, usage
 from super4dr_ros.procs import READY
+
+NODE_NAME = "super4dr_map_optimizer"
+# applied while it runs: gathering thresholds at once, the job settings from the next ~/optimize on
+RUNTIME = ("keyframes.*", "max_keyframes", "map_voxel_m", "optimizer.*", "output_dir")
+SUMMARY = ("Gathers keyframes (radar scans on `radar/points`, poses on `odom`, images on `camera/image_raw`\n"
+           "and/or `camera/image_raw/compressed` with `camera/camera_info`) into a spool on disk; ~/optimize\n"
+           "(std_srvs/Trigger) runs the gaussian map optimization in the background, ~/cancel stops it; progress\n"
+           "on ~/status and /diagnostics, the dense map on ~/optimized_map.")
+NO_INPUT_S = 5.0  # a WARN when no radar scan, pose or image arrived for this long
+DISK_WARN_BYTES, DISK_ERROR_BYTES = 1_000_000_000, 100_000_000  # free space where the spool lives
 
 
 class MapOptimizerNode(Node):
     """Thin shell: messages into KeyframeGatherer (spool), Trigger services around MapJob."""
 
     def __init__(self) -> None:
-        super().__init__("super4dr_map_optimizer")
-        self.config: MapNodeConfig = declare_config(self, MapNodeConfig)
+        super().__init__(NODE_NAME)
+        self.params = NodeParameters(self, MapNodeConfig, RUNTIME)
+        self.config: MapNodeConfig = self.params.config
         c = self.config
-        self.spool = KeyframeSpool(c.spool_dir, frame_id=c.frames.odom, max_bytes=c.spool_max_bytes)
+        self.spool = KeyframeSpool(expand_path(c.spool_dir), frame_id=c.frames.odom, max_bytes=c.spool_max_bytes)
+        self._last_input: float | None = None  # time.monotonic() of the last scan, pose or image
         self.gatherer = KeyframeGatherer(self.spool, c.keyframes, c.extrinsics.T_base_radar(),
                                          c.extrinsics.T_radar_camera())
         self.intrinsics = None
@@ -67,6 +82,7 @@ class MapOptimizerNode(Node):
                              reliability=ReliabilityPolicy.RELIABLE)
         self.map_pub = self.create_publisher(PointCloud2, "~/optimized_map", latched)
         self.status_pub = self.create_publisher(DiagnosticArray, "~/status", 10)
+        self.diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_service(Trigger, "~/optimize", self.on_optimize)
         self.create_service(Trigger, "~/cancel", self.on_cancel)
         self.create_timer(max(c.status_period_s, 0.05), self.on_timer)
@@ -75,15 +91,17 @@ class MapOptimizerNode(Node):
                                f"optimizer {c.optimizer.strategy}, {c.optimizer.iterations} iterations; {READY}")
 
     def _existing_jobs(self) -> int:
-        out = Path(self.config.output_dir)
+        out = expand_path(self.config.output_dir)
         return len(list(out.glob("job_*"))) if out.exists() else 0
 
     # --- gathering -------------------------------------------------------------------------------------------
     def on_odom(self, msg: Odometry) -> None:
+        self._last_input = time.monotonic()
         stamp, T = odometry_to_pose(msg)
         self._guard(self.gatherer.add_pose, stamp, T)
 
     def on_cloud(self, msg: PointCloud2) -> None:
+        self._last_input = time.monotonic()
         scan = decode_scan(self, msg, self.config.fields)
         if scan is None:
             return
@@ -102,6 +120,7 @@ class MapOptimizerNode(Node):
         self._add_image(stamp_to_ns(msg.header.stamp), compressed_to_numpy(msg))
 
     def _add_image(self, stamp_ns: int, image: np.ndarray) -> None:
+        self._last_input = time.monotonic()
         if self.intrinsics is None:
             return  # no intrinsics yet: the image cannot be posed
         i = self.intrinsics
@@ -127,7 +146,7 @@ class MapOptimizerNode(Node):
             return response
         job_id = f"{self._jobs_started:03d}"
         self._jobs_started += 1
-        out = Path(self.config.output_dir) / f"job_{job_id}"
+        out = expand_path(self.config.output_dir) / f"job_{job_id}"
         self.job = MapJob(job_id, self.spool, self.config.optimizer, out, voxel_size_m=self.config.map_voxel_m,
                           max_keyframes=self.config.max_keyframes).start()
         self.get_logger().info(f"job {job_id}: started on {len(self.spool)} keyframes -> {out}")
@@ -160,20 +179,42 @@ class MapOptimizerNode(Node):
         values = {"keyframes_gathered": g.keyframes, "scans_gathered": g.scans, "dropped": g.dropped,
                   "spool_bytes": self.spool.bytes, "spool_dropped_scans": self.spool.dropped_scans,
                   "spool_dropped_keyframes": self.spool.dropped_keyframes}
-        level, state = DiagnosticStatus.OK, "idle"
+        state = "idle"
+        level, reasons = self._health(values)
         if self.job is not None:
             st = self.job.status()
             state = st.state
             values.update({k: v for k, v in st.as_dict().items() if k != "state"})
             if st.state == "failed":
-                level = DiagnosticStatus.ERROR
+                level = 2
+                reasons.append(f"job {self.job.job_id} failed: {st.message}")
         msg = DiagnosticArray()
         msg.header.stamp = self.get_clock().now().to_msg()
-        status = DiagnosticStatus(level=level, name=self.get_name(), hardware_id="super4dr", message=state)
+        msg.header.frame_id = self.config.frames.odom  # the frame of the map it builds
+        status = DiagnosticStatus(level=bytes([level]), name=self.get_name(), hardware_id=self.config.frames.base,
+                                  message="; ".join([state, *reasons]))
         status.values = [KeyValue(key="state", value=state)] + [
             KeyValue(key=k, value=_fmt(v)) for k, v in values.items()]
         msg.status = [status]
         self.status_pub.publish(msg)
+        self.diagnostics_pub.publish(msg)
+
+    def _health(self, values: dict) -> tuple[int, list[str]]:
+        """Level (0 OK, 1 WARN, 2 ERROR) and reasons: no input lately, little free disk where the spool lives."""
+        level, why = 0, []
+        idle = None if self._last_input is None else time.monotonic() - self._last_input
+        if idle is None or idle > NO_INPUT_S:
+            level = 1
+            why.append("no input yet" if idle is None else f"no input for {idle:.0f} s")
+        where = self.spool.path
+        while not where.exists() and where != where.parent:
+            where = where.parent
+        free = shutil.disk_usage(where).free
+        values["disk_free_bytes"] = free
+        if free < DISK_WARN_BYTES:
+            level = max(level, 2 if free < DISK_ERROR_BYTES else 1)
+            why.append(f"disk low: {free / 1e6:.0f} MB free at {where}")
+        return level, why
 
     def on_shutdown(self) -> None:
         if self.job is not None and not self.job.finished:
@@ -188,7 +229,8 @@ def _fmt(v) -> str:
 
 
 def main(args: list[str] | None = None) -> None:
-    spin_node(MapOptimizerNode, "super4dr_map_optimizer", args)
+    spin_node(MapOptimizerNode, NODE_NAME, args,
+              help_text=usage("map_optimizer_node", NODE_NAME, MapNodeConfig, RUNTIME, SUMMARY))
 
 
 if __name__ == "__main__":

@@ -76,8 +76,55 @@ class StridedHistory:
         return list(self._kept)
 
 
-def spin_node(make: Callable[[], Any], name: str, args: list[str] | None = None) -> None:
-    """Init, build the node, spin until Ctrl-C; a configuration error stops it with one line and exit code 2."""
+class ScanHealth:
+    """What the odometry's once-a-second diagnostic says about the scans since the last report: the level
+    (0 OK, 1 WARN, 2 ERROR, as diagnostic_msgs) and the reasons: no input, falling behind, registration failing
+    (motion-model fallbacks and skipped scans), Doppler rejected (scans with radial velocities and no ego velocity).
+    """
+
+    def __init__(self, no_input_s: float = 2.0) -> None:
+        self.no_input_s = no_input_s
+        self.last_scan: float | None = None  # time.monotonic() of the last scan
+        self._reset_window()
+
+    def _reset_window(self) -> None:
+        self.scans = self.failed = self.doppler_scans = self.doppler_rejected = 0
+
+    def add(self, status: str, has_doppler: bool, doppler_ok: bool, now: float) -> None:
+        self.last_scan = now
+        self.scans += 1
+        self.failed += status in ("skipped", "motion_model")
+        self.doppler_scans += has_doppler
+        self.doppler_rejected += has_doppler and not doppler_ok
+
+    def report(self, skipped_per_s: int, now: float, topic: str) -> tuple[int, list[str]]:
+        """Level and reasons of the window that ends now; starts the next window."""
+        level, why = 0, []
+        if self.last_scan is None or now - self.last_scan > self.no_input_s:
+            level = 1
+            why.append(f"no input on {topic}" + ("" if self.last_scan is None
+                                                  else f" for {now - self.last_scan:.0f} s"))
+        if skipped_per_s:
+            level = 1
+            why.append(f"falling behind: skipping {skipped_per_s}/s")
+        if self.failed:
+            level = max(level, 2 if self.failed == self.scans and self.scans >= 3 else 1)
+            why.append(f"registration failing on {self.failed} of {self.scans} scans (motion model)")
+        if self.doppler_rejected and 2 * self.doppler_rejected >= self.doppler_scans:
+            level = max(level, 1)
+            why.append(f"Doppler velocity rejected on {self.doppler_rejected} of {self.doppler_scans} scans")
+        self._reset_window()
+        return level, why
+
+
+def spin_node(make: Callable[[], Any], name: str, args: list[str] | None = None, help_text: str = "") -> None:
+    """Init, build the node, spin until Ctrl-C; a configuration error stops it with one line and exit code 2.
+    With -h/--help among its own arguments it prints `help_text` and returns (exit code 0) instead."""
+    from super4dr_ros.params import wants_help
+
+    if help_text and wants_help(args):
+        print(help_text)
+        return
     rclpy.init(args=args)
     node = None
     try:

@@ -20,17 +20,31 @@ from super4dr_core.geometry import adjoint, invert
 from super4dr_core.pipeline import OdometryPipeline
 from super4dr_core.warmup import warm_up
 from super4dr_ros.config import OdomNodeConfig
-from super4dr_ros.node_common import SkipCounter, StridedHistory, decode_scan, input_qos, spin_node
-from super4dr_ros.params import declare_config
+from super4dr_core.config import expand_path
+from super4dr_ros.node_common import ScanHealth, SkipCounter, StridedHistory, decode_scan, input_qos, spin_node
+from super4dr_ros.params import NodeParameters, usage
 from super4dr_ros.procs import READY
+
+NODE_NAME = "super4dr_odometry"
+# parameters a running node applies (`ros2 param set`): every part holds the config and reads it per scan; the
+# others (frames, extrinsics, model, map size, local map, input, fields) are read-only
+RUNTIME = ("preprocess.m??_range_m", "preprocess.m??_height_m", "preprocess.min_points", "registration.max_iterations",
+           "registration.convergence_m", "registration.*threshold*", "registration.min_motion_m",
+           "registration.min_correspondences", "registration.max_rotation_deviation_deg", "registration.motion_*_std",
+           "doppler.*", "map.publish_period_s", "output.dir")
+SUMMARY = ("Radar odometry: sensor_msgs/PointCloud2 on `radar/points` (x y z, optional radial velocity and RCS) in;\n"
+           "nav_msgs/Odometry on `odom`, `path`, the accumulated map on `map` and the odom -> base TF out.\n"
+           "Services ~/reset and ~/save_map (std_srvs/Trigger); health on /diagnostics.")
 
 
 class OdomNode(Node):
     """Thin shell: decode the cloud, call OdometryPipeline.process, publish."""
 
     def __init__(self) -> None:
-        super().__init__("super4dr_odometry")
-        self.config: OdomNodeConfig = declare_config(self, OdomNodeConfig)
+        super().__init__(NODE_NAME)
+        self.params = NodeParameters(self, OdomNodeConfig, RUNTIME)
+        self.config: OdomNodeConfig = self.params.config
+        self._health = ScanHealth()
         self.pipeline = OdometryPipeline(self.config)
         self._warned_xyz_only = False
         self._path = StridedHistory(self.config.map.path_max_poses)  # PoseStamped, thinned over the whole run
@@ -80,6 +94,9 @@ class OdomNode(Node):
             self.get_logger().warning("radar clouds have no radial-velocity field: Doppler prior and moving-point "
                                       "rejection are off (xyz-only odometry)")
         T_odom_base, step = self.pipeline.register(scan)
+        has_doppler = scan.rrv is not None and self.config.doppler.enabled
+        self._health.add(step.status, has_doppler, step.ego_velocity is not None and step.ego_velocity.valid,
+                         time.monotonic())
         if step.time_reset:
             self._path.clear()
             self.get_logger().warning("time went backwards (looped bag?): odometry reset")
@@ -137,18 +154,20 @@ class OdomNode(Node):
         if new:
             self.get_logger().warning(f"falling behind: {new} scans skipped in the last second ({new:.0f}/s), "
                                       "processing the newest")
-        status = DiagnosticStatus(level=DiagnosticStatus.WARN if new else DiagnosticStatus.OK,
-                                  name=f"{self.get_name()}: radar input", hardware_id=self.config.frames.base,
-                                  message=f"skipping {new}/s" if new else "keeping up")
+        topic = self.resolve_topic_name("radar/points")
+        level, reasons = self._health.report(new, time.monotonic(), topic)
+        status = DiagnosticStatus(level=bytes([level]), name=f"{self.get_name()}: radar input",
+                                  hardware_id=self.config.frames.base, message="; ".join(reasons) or "keeping up")
         timings = np.asarray(self._timings).reshape(-1, 2)
         self._timings = []
         odom_ms, scan_ms = (timings.max(0) if len(timings) else (0.0, 0.0))
         status.values = [KeyValue(key=k, value=str(v)) for k, v in (
             ("received", skips.received), ("skipped", skips.skipped), ("skipped_per_s", new),
             ("scans_last_s", len(timings)), ("max_ms_to_odom", f"{odom_ms:.1f}"), ("max_ms_per_scan", f"{scan_ms:.1f}"),
-            ("topic", self.resolve_topic_name("radar/points")), ("qos", self.config.input.qos))]
+            ("topic", topic), ("qos", self.config.input.qos))]
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()
+        array.header.frame_id = self.config.frames.base
         self.diagnostics_pub.publish(array)
 
     def publish_map_and_path(self) -> None:
@@ -173,18 +192,18 @@ class OdomNode(Node):
 
     def on_save_map(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         try:
-            paths = self.pipeline.save(self.config.output.dir)
+            paths = self.pipeline.save(expand_path(self.config.output.dir))
         except (OSError, Super4DRError) as err:
             response.success, response.message = False, f"could not save: {err}"
             return response
         response.success = True
-        response.message = f"saved {len(self.pipeline.map)} map points and {len(self.pipeline.poses)} poses: " \
-                           f"{paths['map']}, {paths['tum']}"
+        response.message = f"saved {len(self.pipeline.map)} map points and {len(self.pipeline.poses)} poses: " + \
+            ", ".join(paths.values())
         return response
 
 
 def main(args: list[str] | None = None) -> None:
-    spin_node(OdomNode, "super4dr_odometry", args)
+    spin_node(OdomNode, NODE_NAME, args, help_text=usage("odom_node", NODE_NAME, OdomNodeConfig, RUNTIME, SUMMARY))
 
 
 if __name__ == "__main__":

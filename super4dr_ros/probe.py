@@ -44,16 +44,43 @@ class RosProbe:
         """Call a std_srvs/Trigger service; TimeoutError if it is not there or does not answer."""
         from std_srvs.srv import Trigger
 
-        client = self.node.create_client(Trigger, service)
+        return self._call(Trigger, service, Trigger.Request(), timeout_s)
+
+    def _call(self, srv_type: type, service: str, request: Any, timeout_s: float) -> Any:
+        client = self.node.create_client(srv_type, service)
         try:
             if not client.wait_for_service(timeout_sec=timeout_s):
                 raise TimeoutError(f"service {service} not available after {timeout_s} s")
-            future = client.call_async(Trigger.Request())
+            future = client.call_async(request)
             if not self.spin_until(future.done, timeout_s):
                 raise TimeoutError(f"service {service} did not answer in {timeout_s} s")
             return future.result()
         finally:
             self.node.destroy_client(client)
+
+    def set_parameter(self, node: str, name: str, value: Any, timeout_s: float = 10.0) -> Any:
+        """`ros2 param set NODE NAME VALUE`: the rcl_interfaces/SetParametersResult (successful, reason)."""
+        from rcl_interfaces.srv import SetParameters
+        from rclpy.parameter import Parameter
+
+        request = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
+        return self._call(SetParameters, f"{node}/set_parameters", request, timeout_s).results[0]
+
+    def describe_parameter(self, node: str, name: str, timeout_s: float = 10.0) -> Any:
+        """`ros2 param describe NODE NAME`: the rcl_interfaces/ParameterDescriptor."""
+        from rcl_interfaces.srv import DescribeParameters
+
+        request = DescribeParameters.Request(names=[name])
+        return self._call(DescribeParameters, f"{node}/describe_parameters", request, timeout_s).descriptors[0]
+
+    def get_parameter(self, node: str, name: str, timeout_s: float = 10.0) -> Any:
+        """`ros2 param get NODE NAME`: the value (python)."""
+        from rcl_interfaces.srv import GetParameters
+        from rclpy.parameter import parameter_value_to_python
+
+        request = GetParameters.Request(names=[name])
+        return parameter_value_to_python(self._call(GetParameters, f"{node}/get_parameters", request,
+                                                    timeout_s).values[0])
 
     def close(self) -> None:
         self.executor.shutdown()

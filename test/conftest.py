@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -18,6 +19,8 @@ from super4dr_ros.loopback import apply_loopback_env  # noqa: E402
 TEST_DOMAIN_ID = int(os.environ.get("SUPER4DR_TEST_DOMAIN_ID", "77"))
 apply_loopback_env(TEST_DOMAIN_ID)  # before anything imports rclpy
 os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
+# the nodes' default output locations and ROS's logs are under $ROS_HOME (~/.ros): a suite of its own
+os.environ["ROS_HOME"] = tempfile.mkdtemp(prefix="super4dr_test_ros_home_")
 
 SHARED_DATA = ROOT.parent / "shared" / "data"
 VOD_BAGS = SHARED_DATA / "vod_radar_xyz"

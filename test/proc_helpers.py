@@ -22,9 +22,9 @@ def exe(name: str) -> str:
     return str(path)
 
 
-def start_node(cmd: list[str], log_path: Path) -> subprocess.Popen:
+def start_node(cmd: list[str], log_path: Path, env: dict[str, str] | None = None) -> subprocess.Popen:
     """Start a node and return once it has logged that it is ready (NodeNotReady, with its log, otherwise)."""
-    proc = start(cmd, log_path)
+    proc = start(cmd, log_path, env)
     try:
         wait_ready(proc, log_path, Path(cmd[0]).name, NODE_READY_TIMEOUT_S)
     except BaseException:

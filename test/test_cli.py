@@ -71,3 +71,13 @@ def test_real_vod_bag_metrics(vod_bag, tmp_path):
     assert r.returncode == 0, r.stderr
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["frames"] == 267 and m["t_rel"] < 0.04  # measured 0.028
+
+
+def test_every_subcommand_prints_its_usage_with_help():
+    r = run([exe("super4dr"), "--help"], timeout=60)
+    assert r.returncode == 0, r.stderr
+    commands = r.stdout.split("{", 1)[1].split("}", 1)[0].split(",")
+    assert {"odometry", "eval", "replay", "simulate", "train", "optimize", "warm-up", "topics"} <= set(commands)
+    for command in commands:
+        r = run([exe("super4dr"), command, "--help"], timeout=60)
+        assert r.returncode == 0 and r.stdout.startswith(f"usage: super4dr {command}"), (command, r.stderr)

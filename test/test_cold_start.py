@@ -79,5 +79,5 @@ def test_a_node_that_exits_is_reported_with_its_log(tmp_path):
     finally:
         stop(proc)
     message = str(err.value)
-    assert "exited with code 2" in message and "min_range_m < max_range_m" in message  # the real cause
+    assert "exited with code 2" in message and "max_range_m must be in [0.0, inf], got -5.0" in message  # the cause
 

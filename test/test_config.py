@@ -35,3 +35,29 @@ def test_int_accepted_for_float_and_yaml_roundtrip(tmp_path):
     dump_yaml(cfg, tmp_path / "c.yaml")
     assert load_yaml(PipelineConfig, tmp_path / "c.yaml") == cfg
     assert from_dict(PipelineConfig, unflatten(flatten(to_dict(cfg)))) == cfg
+
+
+def test_ranges_are_checked_like_any_other_value():
+    with pytest.raises(ConfigError, match=r"registration.max_iterations must be in \[1, 100\], got -3"):
+        from_dict(OdometryConfig, {"registration": {"max_iterations": -3}})
+    with pytest.raises(ConfigError, match=r"preprocess.max_range_m must be in \[0.0, inf\]"):
+        from_dict(OdometryConfig, {"preprocess": {"max_range_m": -1.0}})
+
+
+def test_every_node_parameter_is_described_with_its_kind_and_default():
+    """The field comments are the parameters' descriptions (`ros2 param describe`, `--help`): none is blank."""
+    from super4dr_core.config import describe
+    from super4dr_ros.config import MapNodeConfig
+
+    for cls in (OdomNodeConfig, MapNodeConfig):
+        specs = {s.name: s for s in describe(cls)}
+        assert set(specs) == set(flatten(to_dict(cls()))), cls
+        assert not [n for n, s in specs.items() if not s.description], cls
+    specs = {s.name: s for s in describe(OdomNodeConfig)}
+    s = specs["registration.max_iterations"]
+    assert (s.kind, s.default, s.range, s.description) == ("int", 10, (1, 100), "ICP iterations per scan at most")
+    assert specs["input.qos"].choices == ("sensor_data", "reliable")
+    assert specs["registration.motion_prior_std"].kind == "float_list"
+    assert specs["fields.velocity_aliases"].kind == "str_list"
+    # a comment block above a field, not the previous field's inline comment
+    assert specs["map.path_max_poses"].description.startswith("the published path (nav_msgs/Path)")

@@ -127,7 +127,7 @@ def test_bad_parameters_exit_with_a_clear_message(tmp_path):
     node = _node(tmp_path, "preprocess.max_range_m:=-5.0", ready=False)
     code = node.wait(30)
     log = (tmp_path / "node.log").read_text()
-    assert code == 2 and "min_range_m < max_range_m" in log and "Traceback" not in log
+    assert code == 2 and "preprocess.max_range_m must be in [0.0, inf], got -5.0" in log and "Traceback" not in log
     assert not (tmp_path / "saved").exists()
 
 

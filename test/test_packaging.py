@@ -84,4 +84,4 @@ def test_ros2_run_shim_starts_the_node():
     shim = PREFIX / "lib" / "super4dr_ros" / "odom_node"
     r = run([str(shim), "--ros-args", "-p", "registration.local_map_scans:=0"], timeout=60)
     assert r.returncode == 2, r.stdout + r.stderr
-    assert "local_map_scans must be >= 1" in r.stdout + r.stderr
+    assert "registration.local_map_scans must be in [1, inf], got 0" in r.stdout + r.stderr

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 
+from super4dr_core.config import bounded
 from super4dr_core.errors import ConfigError
 
 __all__ = ["ABLATION_STEPS", "GatherConfig", "LossConfig", "MapOptimizerConfig", "ModulesConfig", "PriorsConfig"]
@@ -13,12 +14,12 @@ __all__ = ["ABLATION_STEPS", "GatherConfig", "LossConfig", "MapOptimizerConfig",
 class GatherConfig:
     """Keyframe and scan gathering of map_optimizer_node (no torch: odom_node imports it through the node config)."""
 
-    min_distance_m: float = 1.0  # keyframe spacing: moved this far,
-    min_angle_deg: float = 10.0  # or turned this much,
-    max_interval_s: float = 2.0  # or this long since the last keyframe (0 disables a criterion)
+    min_distance_m: float = bounded(1.0, 0.0)  # keyframe spacing: moved this far,
+    min_angle_deg: float = bounded(10.0, 0.0)  # or turned this much,
+    max_interval_s: float = bounded(2.0, 0.0)  # or this long since the last keyframe (0 disables a criterion)
     max_pose_gap_s: float = 0.5  # scans and images between odometry poses further apart are dropped
     min_range_m: float = 1.0  # radar points kept for the map
-    max_range_m: float = 80.0
+    max_range_m: float = bounded(80.0, 0.0)  # radar points further away are not kept for the map
     buffer_s: float = 10.0  # how long odometry poses and waiting items are kept
 
     def validate(self) -> None:
@@ -30,12 +31,12 @@ class GatherConfig:
 class ModulesConfig:
     """The paper's modules (each one switchable: the ablation). All are off under strategy `vanilla`."""
 
-    ground_completion: bool = True
-    nb_pruning: bool = True
-    ga_densification: bool = True
-    sky_decoupling: bool = True
-    depth_normal_loss: bool = True
-    multiview: bool = True
+    ground_completion: bool = True  # ground points completed under the radar map (Sec. IV-B)
+    nb_pruning: bool = True  # neighbourhood-based pruning of radar noise
+    ga_densification: bool = True  # geometry-aware densification (radar-guided growth)
+    sky_decoupling: bool = True  # the sky rendered apart from the scene
+    depth_normal_loss: bool = True  # depth and normal regularization (Eq. 32)
+    multiview: bool = True  # multi-view consistency loss (Eq. 33)
 
 
 # the rows of the paper's module ablation, each adding one module to the previous
@@ -50,8 +51,8 @@ class LossConfig:
     multiview_lambda: float = 3.0  # lambda_mvc of Eq. 33
     multiview_step: int = 1  # L: neighbours at -2L, -L, L, 2L keyframes
     multiview_views: int = 1  # neighbours rendered per iteration (4: Eq. 33 exactly; fewer: a random subset)
-    depth_weight: float = 0.05
-    normal_weight: float = 0.05
+    depth_weight: float = bounded(0.05, 0.0)  # weight of the depth term
+    normal_weight: float = bounded(0.05, 0.0)  # weight of the normal term
 
     def validate(self) -> None:
         if not 0 <= self.ssim_lambda <= 1 or self.gamma <= 0:
@@ -71,21 +72,21 @@ class PriorsConfig:
 
 @dataclass
 class MapOptimizerConfig:
-    iterations: int = 1500
+    iterations: int = bounded(1500, 1)  # optimization iterations of a job
     strategy: str = "radar"  # radar (RadarGrowth) or vanilla (Vanilla3DGS)
     backend: str = "numba"  # numba, torch, gsplat
-    width: int = 160  # render width (images are downscaled to it)
-    sh_degree: int = 0
-    seed: int = 0
+    width: int = bounded(160, 16)  # render width (images are downscaled to it)
+    sh_degree: int = bounded(0, 0, 3)  # spherical-harmonics degree of the colours
+    seed: int = 0  # random seed of the optimizer
     holdout_every: int = 8  # every n-th keyframe is held out for rendering metrics (0: none)
     eval_every: int = 0  # held-out PSNR every n iterations, into OptimizedMap.evaluations (gsplat: eval_steps)
     up: tuple[float, float, float] = (0.0, 0.0, 1.0)  # world up (REP 103: z)
     scene_scale_m: float = 0.0  # 0: the median depth of the map points in the views
     lr_means: float = 1.6e-4  # x scene scale, decays to 1% over the run (3DGS)
-    lr_scales: float = 5e-3
-    lr_quats: float = 1e-3
-    lr_opacities: float = 5e-2
-    lr_sh: float = 2.5e-3
+    lr_scales: float = bounded(5e-3, 0.0)  # Adam learning rate of the log-scales
+    lr_quats: float = bounded(1e-3, 0.0)  # Adam learning rate of the rotations
+    lr_opacities: float = bounded(5e-2, 0.0)  # Adam learning rate of the opacities
+    lr_sh: float = bounded(2.5e-3, 0.0)  # Adam learning rate of the colours
     background: str = "learned"  # learned (one colour, optimized with the gaussians), black or white
     min_map_opacity: float = 0.02  # gaussians below are left out of the dense map
     max_gaussians: int = 300_000  # growth stops at this count (memory and time)

@@ -10,7 +10,9 @@ Layout of a spool folder::
 Every file is written under a temporary name and renamed into place, so a reader (or a node restarted after a
 crash) never sees half a keyframe. With `max_bytes`, the spool stays under that size: the oldest radar scans are
 deleted first, then (only if keyframes alone exceed it) the oldest keyframes, json before image. Files are not
-fsynced (one per scan would throttle a fast replay): a power cut may lose the last seconds. `KeyframeSelector` decides which images become keyframes (distance, angle or time since the last).
+fsynced (one per scan would throttle a fast replay): a power cut may lose the last seconds. Nothing is created
+on disk before the first keyframe or scan. `KeyframeSelector` decides which images become keyframes (distance,
+angle or time since the last).
 """
 
 from __future__ import annotations
@@ -85,19 +87,15 @@ class KeyframeSpool:
         self.dropped_keyframes = 0
         self.kf_dir = self.path / "keyframes"
         self.radar_dir = self.path / "radar"
+        meta = self.path / "spool.json"
+        self.frame_id = frame_id
         try:
-            self.kf_dir.mkdir(parents=True, exist_ok=True)
-            self.radar_dir.mkdir(parents=True, exist_ok=True)
-            meta = self.path / "spool.json"
-            if meta.exists():
+            if meta.exists():  # resumed; a new spool's folders are created by its first write (`_create`)
                 info = json.loads(meta.read_text())
                 if info.get("version") != SPOOL_VERSION:
                     raise SpoolError(f"{self.path}: spool version {info.get('version')}, expected {SPOOL_VERSION}")
                 self.frame_id = str(info.get("frame_id", frame_id))
-            else:
-                self.frame_id = frame_id
-                _atomic_write(meta, json.dumps({"version": SPOOL_VERSION, "frame_id": frame_id}).encode())
-        except OSError as err:
+        except (OSError, ValueError) as err:
             raise SpoolError(f"cannot open the spool {self.path}: {err}") from err
         self._n_kf = self._next_index(self.kf_dir, "kf_", ".json")
         self._n_scan = self._next_index(self.radar_dir, "scan_", ".npy")
@@ -105,6 +103,15 @@ class KeyframeSpool:
         self._oldest_scan = min(scans, default=self._n_scan)  # the next one the size bound deletes
         self.bytes = sum(p.stat().st_size for p in self.path.rglob("*") if p.is_file())
         self._enforce_bound()
+
+    def _create(self) -> None:
+        """The spool's folders and spool.json, before its first file (nothing is created until then)."""
+        meta = self.path / "spool.json"
+        if meta.exists():
+            return
+        self.kf_dir.mkdir(parents=True, exist_ok=True)
+        self.radar_dir.mkdir(parents=True, exist_ok=True)
+        _atomic_write(meta, json.dumps({"version": SPOOL_VERSION, "frame_id": self.frame_id}).encode())
 
     @staticmethod
     def is_spool(path: str | Path) -> bool:
@@ -142,6 +149,7 @@ class KeyframeSpool:
                 "frame_id": self.frame_id}
         meta_bytes = json.dumps(meta).encode()
         try:
+            self._create()
             _atomic_write(self.kf_dir / f"kf_{i:06d}.png", png.tobytes())
             _atomic_write(self.kf_dir / f"kf_{i:06d}.json", meta_bytes)
         except OSError as err:
@@ -160,6 +168,7 @@ class KeyframeSpool:
         np.save(buf, pts)
         i = self._n_scan
         try:
+            self._create()
             _atomic_write(self.radar_dir / f"scan_{i:06d}.npy", buf.getvalue())
         except OSError as err:
             raise SpoolError(f"cannot write scan {i} to {self.radar_dir}: {err}") from err

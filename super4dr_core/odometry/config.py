@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+from super4dr_core.config import bounded
 from super4dr_core.errors import ConfigError
 
 
@@ -12,15 +13,15 @@ from super4dr_core.errors import ConfigError
 class PreprocessConfig:
     """Point filters applied before registration (paper Sec. V: height filter [-3, 3] m)."""
 
-    min_range_m: float = 1.0
-    max_range_m: float = 100.0
-    min_height_m: float = -3.0
-    max_height_m: float = 3.0
-    min_points: int = 10
+    min_range_m: float = bounded(1.0, 0.0)  # points closer to the radar are dropped (m)
+    max_range_m: float = bounded(100.0, 0.0)  # points further away are dropped (m)
+    min_height_m: float = -3.0  # points below this height in the radar frame are dropped (m)
+    max_height_m: float = 3.0  # points above this height in the radar frame are dropped (m)
+    min_points: int = bounded(10, 3)  # a scan with fewer usable points is skipped (pose from the motion model)
     # dense radars: a scan with more points (after the filters and the Doppler mover check) is voxel-subsampled
     # to at most this many for registration and the local map (0: no budget). VoD's scans (at most 522 points)
     # pass unchanged; 5,000-point scans cost about 4x less.
-    max_points: int = 1500
+    max_points: int = bounded(1500, 0)
 
     def validate(self) -> None:
         if not 0 <= self.min_range_m < self.max_range_m:
@@ -38,23 +39,23 @@ class PreprocessConfig:
 class RegistrationConfig:
     """Scan-to-local-map registration by distance-weighted Kabsch iterations (the paper's teacher, Eq. 12-13)."""
 
-    max_iterations: int = 10
-    convergence_m: float = 0.01
-    initial_threshold_m: float = 2.0
-    min_threshold_m: float = 0.3
+    max_iterations: int = bounded(10, 1, 100)  # ICP iterations per scan at most
+    convergence_m: float = bounded(0.01, 0.0)  # ICP stops when a step moves less than this (m)
+    initial_threshold_m: float = bounded(2.0, 0.0)  # correspondence distance before the motion is known (m)
+    min_threshold_m: float = bounded(0.3, 0.0)  # floor of the adaptive correspondence distance, 3-D scans (m)
     # The floor for planar scans (2-D radars: every z = 0, e.g. RadarScenes). With a Doppler velocity the guess is
     # so good that the adaptive threshold falls to its floor; at 0.3 m, below the scatter of automotive radar
     # points at range, RadarScenes' front radars lost their matches and rotated away (t_rel 0.70-0.94; 1.0 m:
     # 0.010-0.018). 3-D scans keep the lower floor: a wider one let the height drift on the simulated street
     # (6.6 m in 15 s instead of 1.0 m; a narrow vertical field of view biases point-to-point matches in z).
-    min_threshold_planar_m: float = 1.0
-    max_threshold_m: float = 3.0
-    min_motion_m: float = 0.1
-    threshold_sigmas: float = 2.0
-    local_map_scans: int = 150
-    min_correspondences: int = 8
+    min_threshold_planar_m: float = bounded(1.0, 0.0)
+    max_threshold_m: float = bounded(3.0, 0.0)  # ceiling of the adaptive correspondence distance (m)
+    min_motion_m: float = bounded(0.1, 0.0)  # steps shorter than this do not update the adaptive threshold (m)
+    threshold_sigmas: float = bounded(2.0, 0.0)  # adaptive threshold: this many RMS deviations of the motion model
+    local_map_scans: int = bounded(150, 1)  # the local map registered against: the last this many scans
+    min_correspondences: int = bounded(8, 3)  # fewer matches: the registration failed (pose from the motion model)
     # a result rotated further than this from the motion-model guess is a failed registration (a flip)
-    max_rotation_deviation_deg: float = 10.0
+    max_rotation_deviation_deg: float = bounded(10.0, 0.0, 180.0)
     # per-scan deviation from the constant-velocity guess a platform can make, std of x y z (m) roll pitch
     # yaw (deg) in its own frame: fused with the registration by covariance, so directions the scan leaves
     # unconstrained (height, pitch and roll under a narrow vertical field of view) follow the guess; () = off
@@ -83,19 +84,19 @@ class RegistrationConfig:
 class DopplerConfig:
     """Ego-velocity from radial velocities (robust least squares), used as motion prior and to drop movers."""
 
-    enabled: bool = True
-    inlier_threshold_mps: float = 0.25
-    ransac_iterations: int = 60
-    min_inliers: int = 8
-    min_inlier_ratio: float = 0.3
-    max_residual_rms_mps: float = 0.2
-    dynamic_threshold_mps: float = 0.5
-    max_prior_deviation_m: float = 0.5
+    enabled: bool = True  # ego velocity from the radial velocities (when the cloud has them): prior and mover check
+    inlier_threshold_mps: float = bounded(0.25, 0.0)  # RANSAC: a point agrees within this radial speed (m/s)
+    ransac_iterations: int = bounded(60, 1)  # RANSAC hypotheses per scan
+    min_inliers: int = bounded(8, 3)  # fewer agreeing points: no velocity for this scan
+    min_inlier_ratio: float = bounded(0.3, 0.0, 1.0)  # a smaller agreeing fraction: no velocity for this scan
+    max_residual_rms_mps: float = bounded(0.2, 0.0)  # a worse fit of the inliers: no velocity for this scan (m/s)
+    dynamic_threshold_mps: float = bounded(0.5, 0.0)  # points off the ego velocity by more are movers, dropped (m/s)
+    max_prior_deviation_m: float = bounded(0.5, 0.0)  # registration further from the Doppler step: Doppler wins (m)
     # a velocity that jumps by more than max_acceleration_mps2 * dt + 1 m/s from the tracked one is rejected
     # (a large mover can outvote the static scene); after max_rejections in a row it is trusted again
-    max_acceleration_mps2: float = 15.0
-    max_rejections: int = 3
-    seed: int = 0
+    max_acceleration_mps2: float = bounded(15.0, 0.0)
+    max_rejections: int = bounded(3, 0)  # rejected velocities in a row before one is trusted again
+    seed: int = 0  # RANSAC random seed (runs are repeatable)
 
 
 @dataclass
@@ -105,14 +106,14 @@ class ModelConfig:
     `rotation` (refined mode): whose rotation the step keeps, the network's (translation from the registration:
     measured best, the network drifts half as much in rotation) or the registration's."""
 
-    path: str = ""
-    refine: bool = True
-    rotation: Literal["network", "registration"] = "network"
+    path: str = ""  # checkpoint of `super4dr train` (empty: the geometric estimator)
+    refine: bool = True  # the network's step refined by the scan-to-map registration (off: the network alone)
+    rotation: Literal["network", "registration"] = "network"  # whose rotation a refined step keeps
     # with rotation "network": the roll and pitch of a step, the network's (planar: its first tilt is kept) or the
     # registration's (tracks slopes; on the shared VoD bags it doubles r_rel, 0.034 -> 0.070 deg/m: the
     # registration's tilt drifts under a radar's narrow elevation)
     tilt: Literal["network", "registration"] = "network"
-    threads: int = 1  # torch threads at inference: one is fastest for a 256-point pair (0: torch's default)
+    threads: int = bounded(1, 0)  # torch threads at inference: one is fastest for a 256-point pair (0: torch's default)
     # per-step uncertainty of the network alone (`refine: false`), std of x y z (m) roll pitch yaw (deg): the pose
     # covariance grows by it at every scan
     step_std: tuple[float, ...] = (0.05, 0.05, 0.05, 0.1, 0.1, 0.2)
@@ -127,7 +128,7 @@ class ModelConfig:
 class OdometryConfig:
     """Everything `RadarOdometry` needs; `estimator` picks the method (a model path selects `learned`)."""
 
-    estimator: Literal["geometric", "learned"] = "geometric"
+    estimator: Literal["geometric", "learned"] = "geometric"  # learned needs model.path (a model.path selects it)
     preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
     registration: RegistrationConfig = field(default_factory=RegistrationConfig)
     doppler: DopplerConfig = field(default_factory=DopplerConfig)
