@@ -14,7 +14,11 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <!-- tf2_ros: optional at runtime (the odom -> base TF is broadcast when it imports); launch, launch_ros: the
+       launch file (a full ROS install has them; the PyPI wheels do not) -->
   <exec_depend>tf2_ros</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>

@@ -85,3 +85,40 @@ def test_ros2_run_shim_starts_the_node():
     r = run([str(shim), "--ros-args", "-p", "registration.local_map_scans:=0"], timeout=60)
     assert r.returncode == 2, r.stdout + r.stderr
     assert "registration.local_map_scans must be in [1, inf], got 0" in r.stdout + r.stderr
+
+
+def test_colcon_build_installs_the_nodes_for_ros2_run_and_the_tool_on_path(tmp_path):
+    """The package built by colcon (as in a ROS workspace) into a temporary workspace: the nodes, and only they,
+    in lib/super4dr_ros (what `ros2 pkg executables` lists), `super4dr` in bin (on PATH once the workspace is
+    sourced), package.xml, launch, config and the ament index in share/; the installed shim runs the node."""
+    import shutil
+
+    src = tmp_path / "ws" / "src" / "super4dr_ros"
+    shutil.copytree(ROOT, src, ignore=shutil.ignore_patterns(".venv", ".git", "out", "__pycache__", "build",
+                                                              "install", "log", "*.egg-info", ".pytest_cache"))
+    r = subprocess.run([str(PREFIX / "bin" / "colcon"), "build"], cwd=tmp_path / "ws", capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    prefix = tmp_path / "ws" / "install" / "super4dr_ros"
+    assert sorted(p.name for p in (prefix / "lib" / "super4dr_ros").iterdir()) == ["map_optimizer_node", "odom_node"]
+    assert (prefix / "bin" / "super4dr").exists() and os.access(prefix / "bin" / "super4dr", os.X_OK)
+    assert "PATH;bin" in (prefix / "share" / "super4dr_ros" / "hook" / "path.dsv").read_text()
+    share = prefix / "share" / "super4dr_ros"
+    for rel in ("package.xml", "launch/super4dr.launch.py", "config/odom_node.yaml", "config/map_optimizer.yaml"):
+        assert (share / rel).exists(), rel
+    assert (prefix / "share" / "ament_index" / "resource_index" / "packages" / "super4dr_ros").exists()
+    site = next((prefix / "lib").glob("python3*/site-packages"))
+    env = dict(os.environ, PYTHONPATH=str(site))
+    for name in ("odom_node", "map_optimizer_node"):
+        r = subprocess.run([str(prefix / "lib" / "super4dr_ros" / name), "--help"], capture_output=True, text=True,
+                           env=env, timeout=60, cwd=tmp_path)
+        assert r.returncode == 0 and f"super4dr_ros {name}" in r.stdout, r.stderr
+    code = "import super4dr_core, sys; print(super4dr_core.__file__)"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=tmp_path)
+    assert r.stdout.startswith(str(site)), r.stdout  # the workspace's own copy
+
+
+def test_package_xml_declares_the_launch_dependencies():
+    xml = (ROOT / "package.xml").read_text()
+    for dep in ("launch", "launch_ros", "tf2_ros"):
+        assert f"<exec_depend>{dep}</exec_depend>" in xml
