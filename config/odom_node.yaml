@@ -57,6 +57,8 @@ super4dr_odometry:
     extrinsics:
       base_radar: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]   # T_base_radar: x y z qx qy qz qw
       radar_camera: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0] # T_radar_camera (optical frame), for the map optimizer
+      # several radars (input.topics): base_radar_1 .. base_radar_8, each x y z qx qy qz qw (a recording's
+      # extrinsics.yaml, e.g. RadarScenes', can be given as a second --params-file)
     map:
       voxel_size_m: 0.3
       max_voxels: 200000          # bounded memory: farthest voxels go first
@@ -66,3 +68,5 @@ super4dr_odometry:
       dir: $ROS_HOME/super4dr/odometry  # ~/save_map writes map.ply, trajectory.tum, config.yaml here
     input:
       qos: sensor_data            # best effort (matches any driver); 'reliable' for lossless bag replay
+      topics: []                  # several radars: one topic each, e.g. [/radar_2/points, /radar_3/points]
+      extrinsics: []              # their extrinsics by name, e.g. [base_radar_2, base_radar_3] (default _1 .. _K)

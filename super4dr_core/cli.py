@@ -15,6 +15,7 @@ def _cmd_odometry(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from super4dr_core.config import from_dict, load_yaml
+    from super4dr_core.errors import ConfigError
     from super4dr_core.eval.trajectory import evaluate_odometry
     from super4dr_core.io.bags import BagReader
     from super4dr_core.pipeline import OdometryPipeline, PipelineConfig
@@ -24,14 +25,22 @@ def _cmd_odometry(args: argparse.Namespace) -> int:
     config.output.dir = str(args.out)
     if args.model:
         config.model.path = str(args.model)
-    pipeline = OdometryPipeline(config)
+    topics = list(args.topic)
+    several = len(topics) > 1
+    extrinsics = args.extrinsics or [f"base_radar_{k}" for k in range(1, len(topics) + 1)]
+    if several and len(extrinsics) != len(topics):
+        raise ConfigError(f"--extrinsics needs one name per --topic ({len(topics)}), got {extrinsics}")
+    pipeline = OdometryPipeline(config, radars=extrinsics if several else None)
     out = Path(args.out)
     with BagReader(args.bag) as bag:
-        total = bag.count(args.topic)
+        total = sum(bag.count(t) for t in topics)
         statuses: dict[str, int] = {}
-        for scan in tqdm(bag.radar_scans(args.topic, config.fields), total=total, unit="scan",
-                         desc="odometry", disable=args.quiet):
-            _, step = pipeline.process(scan)
+        for i, scan in tqdm(bag.radar_scans_of(topics, config.fields), total=total, unit="scan",
+                            desc="odometry", disable=args.quiet):
+            if not pipeline.accepts(scan):
+                statuses["out_of_order"] = statuses.get("out_of_order", 0) + 1
+                continue
+            _, step = pipeline.process(scan, i + 1 if several else 0)
             statuses[step.status] = statuses.get(step.status, 0) + 1
         gt = bag.odometry(args.gt_topic) if args.gt_topic else None
     paths = pipeline.save(out)
@@ -206,7 +215,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     o = sub.add_parser("odometry", help="run the odometry over a recording and write trajectory, map, metrics")
     o.add_argument("bag", help="rosbag2 directory, .mcap, .db3 or ROS 1 .bag")
-    o.add_argument("--topic", default="/radar/points", help="radar PointCloud2 (or ROS 1 PointCloud) topic")
+    o.add_argument("--topic", nargs="+", default=["/radar/points"],
+                   help="radar PointCloud2 (or ROS 1 PointCloud) topic; several: one radar each, mounted at the "
+                        "extrinsics named by --extrinsics")
+    o.add_argument("--extrinsics", nargs="+", default=None,
+                   help="several topics: the extrinsic of each (names in --config, e.g. a recording's "
+                        "extrinsics.yaml: base_radar_2 base_radar_3; default base_radar_1 .. _K)")
     o.add_argument("--gt-topic", default=None, help="nav_msgs/Odometry ground-truth topic for metrics.json")
     o.add_argument("--out", required=True, type=Path, help="output folder")
     o.add_argument("--config", default=None, help="YAML config (core keys, or a ROS params file of odom_node)")

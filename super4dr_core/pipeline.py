@@ -22,16 +22,30 @@ class FramesConfig:
     base: str = "base_link"  # the platform frame the published pose is of
 
 
+MAX_RADARS = 8
+IDENTITY_POSE = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+
+
 @dataclass
 class ExtrinsicsConfig:
     """Sensor extrinsics as x, y, z, qx, qy, qz, qw: T_base_radar, and T_radar_camera (optical camera frame;
-    read by the map optimizer)."""
+    read by the map optimizer). Several radars (`input.topics`): the k-th topic's radar is at `base_radar_k`
+    (k = 1 .. 8), the layout of a recording's extrinsics.yaml (e.g. RadarScenes')."""
 
-    base_radar: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)  # T_base_radar: x y z qx qy qz qw
-    radar_camera: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)  # T_radar_camera (optical frame)
+    base_radar: tuple[float, ...] = IDENTITY_POSE  # T_base_radar: x y z qx qy qz qw
+    radar_camera: tuple[float, ...] = IDENTITY_POSE  # T_radar_camera (optical frame)
+    base_radar_1: tuple[float, ...] = IDENTITY_POSE  # T_base_radar of the 1st of several radars (input.topics)
+    base_radar_2: tuple[float, ...] = IDENTITY_POSE  # ... of the 2nd
+    base_radar_3: tuple[float, ...] = IDENTITY_POSE  # ... of the 3rd
+    base_radar_4: tuple[float, ...] = IDENTITY_POSE  # ... of the 4th
+    base_radar_5: tuple[float, ...] = IDENTITY_POSE  # ... of the 5th
+    base_radar_6: tuple[float, ...] = IDENTITY_POSE  # ... of the 6th
+    base_radar_7: tuple[float, ...] = IDENTITY_POSE  # ... of the 7th
+    base_radar_8: tuple[float, ...] = IDENTITY_POSE  # ... of the 8th
 
     def validate(self) -> None:
-        for name in ("base_radar", "radar_camera"):
+        names = ["base_radar", "radar_camera"] + [f"base_radar_{k}" for k in range(1, MAX_RADARS + 1)]
+        for name in names:
             v = getattr(self, name)
             if len(v) != 7:
                 raise ConfigError(f"extrinsics.{name} needs 7 values (x y z qx qy qz qw), got {v}")
@@ -45,6 +59,12 @@ class ExtrinsicsConfig:
 
     def T_base_radar(self) -> np.ndarray:
         return self._pose(self.base_radar)
+
+    def pose(self, name: str) -> np.ndarray:
+        """The extrinsic `name` (e.g. "base_radar_2") as a 4x4 matrix."""
+        if name not in self.__dataclass_fields__:
+            raise ConfigError(f"no extrinsic '{name}'; known: {sorted(self.__dataclass_fields__)}")
+        return self._pose(getattr(self, name))
 
     def T_radar_camera(self) -> np.ndarray:
         return self._pose(self.radar_camera)
@@ -85,12 +105,28 @@ class PipelineConfig(OdometryConfig):
 
 
 class OdometryPipeline:
-    """Scans in, T_odom_base out; keeps the trajectory and the accumulated voxel map (in the odom frame)."""
+    """Scans in, T_odom_base out; keeps the trajectory and the accumulated voxel map (in the odom frame).
 
-    def __init__(self, config: PipelineConfig | None = None) -> None:
+    One radar (`radars` empty): the odometry runs in the radar's frame, moved to the base by
+    `extrinsics.base_radar`. Several (`radars`: the names of their extrinsics, e.g. ["base_radar_2",
+    "base_radar_3"]): each scan says which (`register(scan, sensor=k)`, k = 1 .. K); its filters and its Doppler
+    velocity are of its own frame (the line of sight from its own origin), its registration is against its own
+    past scans (another sensor sees other scatterers of the same objects) and the odometry runs in the base frame,
+    one trajectory for all. A scan older than the last one by less than `REORDER_S` (interleaved sensors) is not
+    registered (`accepts`).
+    """
+
+    REORDER_S = 1.0
+
+    def __init__(self, config: PipelineConfig | None = None, radars: list[str] | None = None) -> None:
         self.config = config or PipelineConfig()
-        self.T_base_radar = self.config.extrinsics.T_base_radar()
+        self.radars = len(radars or [])
+        if radars and self.config.uses_model:
+            raise ConfigError("several radars need the geometric estimator (the network takes one radar's scans)")
+        # the frame the odometry runs in: the radar's, or the base's with several radars
+        self.T_base_radar = self.config.extrinsics.T_base_radar() if not radars else np.eye(4)
         self.T_radar_base = invert(self.T_base_radar)
+        self._T_base_sensor = [self.config.extrinsics.pose(name) for name in radars or []]
         self.odometry = RadarOdometry(self.config.odometry_config())
         self.map = VoxelMap(self.config.map.voxel_size_m, self.config.map.max_voxels)
         self.stamps_ns: list[int] = []
@@ -105,15 +141,30 @@ class OdometryPipeline:
         self.stamps_ns.clear()
         self.poses.clear()
 
-    def process(self, scan: RadarScan) -> tuple[np.ndarray, OdometryStep]:
+    def process(self, scan: RadarScan, sensor: int = 0) -> tuple[np.ndarray, OdometryStep]:
         """Register one scan and add it to the map: (T_odom_base (4, 4), the odometry's step report)."""
-        T_odom_base, step = self.register(scan)
+        T_odom_base, step = self.register(scan, sensor)
         self.integrate(T_odom_base, step)
         return T_odom_base, step
 
-    def register(self, scan: RadarScan) -> tuple[np.ndarray, OdometryStep]:
-        """The pose part of `process` (a node publishes it before `integrate` adds the scan to the map)."""
-        T_odom_radar = self.odometry.register_scan(scan)
+    def accepts(self, scan: RadarScan) -> bool:
+        """False for a scan of several radars' that is older than the last registered one (but by less than
+        REORDER_S: older still is a restarted recording, which resets the odometry as with one radar)."""
+        if not self.radars or not self.stamps_ns:
+            return True
+        behind = (self.stamps_ns[-1] - scan.stamp_ns) * 1e-9
+        return not 0 < behind < self.REORDER_S
+
+    def register(self, scan: RadarScan, sensor: int = 0) -> tuple[np.ndarray, OdometryStep]:
+        """The pose part of `process` (a node publishes it before `integrate` adds the scan to the map);
+        `sensor`: which of several radars (1 .. radars) took the scan."""
+        if bool(sensor) != bool(self.radars) or sensor > self.radars:
+            raise ConfigError(f"scan of radar {sensor} in a pipeline of {self.radars or 'one'} radar(s)")
+        if sensor:
+            T_odom_radar = self.odometry.register_scan(scan, T_base_sensor=self._T_base_sensor[sensor - 1],
+                                                       sensor=sensor)
+        else:
+            T_odom_radar = self.odometry.register_scan(scan)
         step = self.odometry.last_step
         assert step is not None
         if step.time_reset:  # the odometry has reset itself

@@ -8,13 +8,33 @@ from typing import Literal
 from msg_adapters.fields import FieldConfig
 from super4dr_core.config import bounded
 from super4dr_core.mapping.config import GatherConfig, MapOptimizerConfig
-from super4dr_core.pipeline import ExtrinsicsConfig, FramesConfig, PipelineConfig
+from super4dr_core.errors import ConfigError
+from super4dr_core.pipeline import MAX_RADARS, ExtrinsicsConfig, FramesConfig, PipelineConfig
 
 
 @dataclass
 class InputConfig:
     # sensor_data: best effort, depth 5 (the usual for sensor drivers); reliable: reliable, depth 100
     qos: Literal["sensor_data", "reliable"] = "sensor_data"
+    # several radars: one PointCloud2 topic each (empty: the one radar on `radar/points`, at extrinsics.base_radar)
+    topics: list[str] = field(default_factory=list)
+    # the extrinsic of each topic's radar, by name (e.g. base_radar_2 base_radar_3 of a recording's
+    # extrinsics.yaml; empty: base_radar_1 .. base_radar_K in the order of input.topics)
+    extrinsics: list[str] = field(default_factory=list)
+
+    def validate(self) -> None:
+        if len(self.topics) > MAX_RADARS or len(set(self.topics)) != len(self.topics):
+            raise ConfigError(f"input.topics: at most {MAX_RADARS} different topics, got {self.topics}")
+        if self.extrinsics and len(self.extrinsics) != len(self.topics):
+            raise ConfigError(f"input.extrinsics needs one name per topic of input.topics, got {self.extrinsics}")
+        known = {"base_radar", *(f"base_radar_{k}" for k in range(1, MAX_RADARS + 1))}
+        if set(self.extrinsics) - known:
+            raise ConfigError(f"input.extrinsics: unknown {sorted(set(self.extrinsics) - known)}; known: "
+                              f"{sorted(known)}")
+
+    def radar_extrinsics(self) -> list[str]:
+        """Several radars: the extrinsic of each topic (empty for the one radar)."""
+        return list(self.extrinsics) or [f"base_radar_{k}" for k in range(1, len(self.topics) + 1)]
 
 
 @dataclass

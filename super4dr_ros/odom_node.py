@@ -45,7 +45,10 @@ class OdomNode(Node):
         self.params = NodeParameters(self, OdomNodeConfig, RUNTIME)
         self.config: OdomNodeConfig = self.params.config
         self._health = ScanHealth()
-        self.pipeline = OdometryPipeline(self.config)
+        self.topics = list(self.config.input.topics) or ["radar/points"]
+        several = len(self.config.input.topics) > 0  # the k-th topic's radar at input.extrinsics[k]
+        self.pipeline = OdometryPipeline(self.config, radars=self.config.input.radar_extrinsics() or None)
+        self._out_of_order = 0
         self._warned_xyz_only = False
         self._path = StridedHistory(self.config.map.path_max_poses)  # PoseStamped, thinned over the whole run
         frames = self.config.frames
@@ -55,7 +58,9 @@ class OdomNode(Node):
         self._skips = SkipCounter()
         self._skipped_reported = 0
         in_qos = input_qos(self.config.input.qos, latest_only=True)
-        self.create_subscription(PointCloud2, "radar/points", self.on_cloud, in_qos)
+        for k, topic in enumerate(self.topics, start=1):
+            self.create_subscription(PointCloud2, topic, lambda msg, info, k=k: self.on_cloud(msg, info, k if several
+                                                                                               else 0), in_qos)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(1.0, self.report_input)
         self.odom_pub = self.create_publisher(Odometry, "odom", 50)
@@ -79,21 +84,25 @@ class OdomNode(Node):
         warm_up(["odometry"], log=self.get_logger().info)
         self.get_logger().info(
             f"super4dr odometry ({'learned: ' + self.config.model.path if self.config.uses_model else 'geometric'})"
-            f" on '{self.resolve_topic_name('radar/points')}', "
+            f" on {', '.join(repr(self.resolve_topic_name(t)) for t in self.topics)}, "
             f"frames {frames.odom} -> {frames.base}; {READY}"
         )
 
-    def on_cloud(self, msg: PointCloud2, info: dict) -> None:
+    def on_cloud(self, msg: PointCloud2, info: dict, sensor: int = 0) -> None:
+        """One scan; `sensor`: which of several radars (input.topics) sent it, 0 for the one radar."""
         t0 = time.perf_counter()
-        self._skips.update(msg.header.frame_id, info)
+        self._skips.update(f"{sensor}:{msg.header.frame_id}", info)
         scan = decode_scan(self, msg, self.config.fields)
         if scan is None:
+            return
+        if not self.pipeline.accepts(scan):  # several radars: arrived after a newer scan of another one
+            self._out_of_order += 1
             return
         if scan.rrv is None and not self._warned_xyz_only:
             self._warned_xyz_only = True
             self.get_logger().warning("radar clouds have no radial-velocity field: Doppler prior and moving-point "
                                       "rejection are off (xyz-only odometry)")
-        T_odom_base, step = self.pipeline.register(scan)
+        T_odom_base, step = self.pipeline.register(scan, sensor)
         has_doppler = scan.rrv is not None and self.config.doppler.enabled
         self._health.add(step.status, has_doppler, step.ego_velocity is not None and step.ego_velocity.valid,
                          time.monotonic())
@@ -154,7 +163,7 @@ class OdomNode(Node):
         if new:
             self.get_logger().warning(f"falling behind: {new} scans skipped in the last second ({new:.0f}/s), "
                                       "processing the newest")
-        topic = self.resolve_topic_name("radar/points")
+        topic = ", ".join(self.resolve_topic_name(t) for t in self.topics)
         level, reasons = self._health.report(new, time.monotonic(), topic)
         status = DiagnosticStatus(level=bytes([level]), name=f"{self.get_name()}: radar input",
                                   hardware_id=self.config.frames.base, message="; ".join(reasons) or "keeping up")
@@ -163,6 +172,7 @@ class OdomNode(Node):
         odom_ms, scan_ms = (timings.max(0) if len(timings) else (0.0, 0.0))
         status.values = [KeyValue(key=k, value=str(v)) for k, v in (
             ("received", skips.received), ("skipped", skips.skipped), ("skipped_per_s", new),
+            ("out_of_order", self._out_of_order),
             ("scans_last_s", len(timings)), ("max_ms_to_odom", f"{odom_ms:.1f}"), ("max_ms_per_scan", f"{scan_ms:.1f}"),
             ("topic", topic), ("qos", self.config.input.qos))]
         array = DiagnosticArray(status=[status])

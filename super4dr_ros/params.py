@@ -83,11 +83,14 @@ class NodeParameters(Generic[C]):
                 error = range_error(name, overrides[name].value, spec.range)
                 if error:
                     raise ConfigError(error)
+            descriptor = _descriptor(spec, not self.is_runtime(name))
+            # an empty list has no type of its own: declared by its type (unset until given), default kept
+            default = _ros_type(spec.kind) if spec.default == [] else spec.default
             try:
-                param = node.declare_parameter(name, spec.default, _descriptor(spec, not self.is_runtime(name)))
+                param = node.declare_parameter(name, default, descriptor)
             except ParameterException as err:
                 raise ConfigError(f"parameter {name}: {err}") from None
-            values[name] = _plain(param.value)
+            values[name] = spec.default if param.value is None else _plain(param.value)
         self.config: C = from_dict(cls, unflatten(values))
         self._warn_unknown(overrides)
         node.add_on_set_parameters_callback(self._on_set)

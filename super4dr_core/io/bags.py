@@ -125,12 +125,18 @@ class BagReader:
 
     def radar_scans(self, topic: str, fields: Any = None) -> Iterator[Any]:
         """RadarScans of a PointCloud2 (or ROS 1 PointCloud) topic; `fields` is a msg_adapters.FieldConfig."""
+        for _, scan in self.radar_scans_of([topic], fields):
+            yield scan
+
+    def radar_scans_of(self, topics: list[str], fields: Any = None) -> Iterator[tuple[int, Any]]:
+        """(index into `topics`, RadarScan) of several radar topics, in log-time order (several radars)."""
         from msg_adapters.pointcloud import pointcloud2_to_scan, pointcloud_to_scan
 
-        msgtype = self.topic_type(topic, expected=RADAR_TYPES)
-        decode = pointcloud2_to_scan if msgtype == POINTCLOUD2 else pointcloud_to_scan
-        for m in self.messages([topic]):
-            yield decode(m.msg, fields)
+        decode = {t: pointcloud2_to_scan if self.topic_type(t, expected=RADAR_TYPES) == POINTCLOUD2
+                  else pointcloud_to_scan for t in topics}
+        index = {t: i for i, t in enumerate(topics)}
+        for m in self.messages(list(topics)):
+            yield index[m.topic], decode[m.topic](m.msg, fields)
 
     def odometry(self, topic: str) -> tuple[list[int], list[Any]]:
         """Stamps (ns) and 4x4 poses of an Odometry topic (e.g. ground truth)."""

@@ -29,6 +29,9 @@ from super4dr_core.odometry.geometric import (
 from super4dr_core.types import RadarScan
 
 
+VELOCITY_BASELINE_S = 0.05  # the motion model's velocity is measured over at least this long (one radar: one scan)
+
+
 def covariance_floor() -> np.ndarray:
     """The covariance of the first pose, the origin of odom by definition: (1 mm)^2 and (1 mrad)^2, so that every
     published covariance is positive definite (an all-zero one reads as a perfect pose to a filter)."""
@@ -73,9 +76,10 @@ class RadarOdometry:
         self.reset()
 
     def reset(self) -> None:
-        self.local_map = LocalMap(self.config.registration.local_map_scans)
-        self.threshold = AdaptiveThreshold(self.config.registration)
-        self.budget = PointBudget(self.config.preprocess.max_points)
+        # per radar (several on one platform: each registers against its own past scans, whose scatterers it
+        # sees again; another sensor's view of the same objects differs): local map, threshold, point budget
+        self._sensors: dict[int, tuple[LocalMap, AdaptiveThreshold, PointBudget]] = {}
+        self._use_sensor(0)
         self.net_budget = PointBudget(self.config.preprocess.max_points)  # the network's input: its own ladder
         self.poses: list[np.ndarray] = []
         self.stamps_ns: list[int] = []
@@ -83,9 +87,17 @@ class RadarOdometry:
         self._velocity_twist = np.zeros(6)  # per second, (t, rotvec) of T_prev_curr
         self._rejections = 0  # Doppler velocities rejected in a row
         self._doppler: tuple[int, np.ndarray] | None = None  # (stamp, velocity) of the last accepted one
+        self._sensor_doppler: dict[int, tuple] = {}  # several radars: each one's (_rejections, _doppler)
         self.last_step: OdometryStep | None = None
         if self.learned is not None:
             self.learned.reset()
+
+    def _use_sensor(self, sensor: int) -> None:
+        if sensor not in self._sensors:
+            cfg = self.config
+            self._sensors[sensor] = (LocalMap(cfg.registration.local_map_scans), AdaptiveThreshold(cfg.registration),
+                                     PointBudget(cfg.preprocess.max_points))
+        self.local_map, self.threshold, self.budget = self._sensors[sensor]
 
     @property
     def last_pose(self) -> np.ndarray:
@@ -109,7 +121,14 @@ class RadarOdometry:
                 step.twist_covariance = cov_step / (dt * dt)
         step.covariance = self.covariance.copy()
         if self.poses and dt > 0:
-            self._velocity_twist = se3_log(invert(self.poses[-1]) @ step.T_odom_radar) / dt
+            # over at least VELOCITY_BASELINE_S: several radars interleave their scans a few ms apart, and the
+            # error of a registered pose divided by such a dt made the constant-velocity guess diverge
+            j = len(self.stamps_ns) - 1
+            while j > 0 and step.stamp_ns - self.stamps_ns[j] < VELOCITY_BASELINE_S * 1e9:
+                j -= 1
+            span = (step.stamp_ns - self.stamps_ns[j]) * 1e-9
+            if span > 0:
+                self._velocity_twist = se3_log(invert(self.poses[j]) @ step.T_odom_radar) / span
         self.poses.append(step.T_odom_radar)
         self.stamps_ns.append(step.stamp_ns)
         self.last_step = step
@@ -199,24 +218,43 @@ class RadarOdometry:
         """A step carried by the motion model: its velocity uncertainty over dt (at least one nominal scan)."""
         return self._step_covariance(self.config.registration.motion_model_std, max(dt, 0.1))
 
-    def register_scan(self, scan: RadarScan) -> np.ndarray:
-        """Estimate T_odom_radar (4, 4) at `scan.stamp_ns`."""
+    def _velocity_in_base(self, ego: EgoVelocity, T_base_sensor: np.ndarray) -> EgoVelocity:
+        """A mounted sensor's velocity (its frame) as the base's: v_b = R v_s - w x t, w the motion model's."""
+        R, t = T_base_sensor[:3, :3], T_base_sensor[:3, 3]
+        omega = self._velocity_twist[3:]
+        return replace(ego, velocity_mps=R @ ego.velocity_mps - np.cross(omega, t),
+                       covariance=R @ ego.covariance @ R.T)
+
+    def register_scan(self, scan: RadarScan, T_base_sensor: np.ndarray | None = None, sensor: int = 0
+                      ) -> np.ndarray:
+        """Estimate T_odom_radar (4, 4) at `scan.stamp_ns`.
+
+        Several radars: `T_base_sensor` is the mount of the radar that took the scan (`sensor`, its key); its
+        filters and Doppler velocity work in its frame, the registration in the base frame, and the result is
+        T_odom_base (odom: the first base frame)."""
         cfg = self.config
         time_reset = bool(self.stamps_ns) and scan.stamp_ns < self.stamps_ns[-1]
         if time_reset:
             self.reset()
+        self._use_sensor(sensor)
         keep = preprocess_mask(scan.xyz, cfg.preprocess)
         xyz = scan.xyz[keep].astype(np.float64)
         ego = None
         delta_pred, dt = self._predict(scan.stamp_ns)
         if cfg.doppler.enabled and scan.rrv is not None and len(xyz) >= 3:
             rrv = scan.rrv[keep]
+            self._rejections, self._doppler = self._sensor_doppler.get(sensor, (0, None))
             ego, rejected = self._checked_velocity(estimate_ego_velocity(xyz, rrv, cfg.doppler), xyz, rrv,
                                                    scan.stamp_ns)
+            self._sensor_doppler[sensor] = (self._rejections, self._doppler)
             # movers dropped by this velocity, or by the last accepted one when the guard rejected this one
             reference = ego.velocity_mps if ego.valid else self._doppler[1] if rejected else None
             if reference is not None:
                 xyz = xyz[~dynamic_mask(xyz, rrv, reference, cfg.doppler.dynamic_threshold_mps)]
+        if T_base_sensor is not None:  # from here on the base frame
+            xyz = transform_points(T_base_sensor, xyz)
+            if ego is not None and ego.valid:
+                ego = self._velocity_in_base(ego, T_base_sensor)
         xyz = xyz[self.budget(xyz)]
         if self.learned is not None:  # the network's step from the constant-velocity guess replaces it
             # dense scans are thinned for it like the registration's input (its DBSCAN took 37 ms on 5,000
