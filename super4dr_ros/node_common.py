@@ -143,11 +143,21 @@ def spin_node(make: Callable[[], Any], name: str, args: list[str] | None = None,
 
 
 def decode_scan(node: Any, msg: Any, fields: Any) -> Any | None:
-    """PointCloud2 -> RadarScan, or None (logged) when the cloud cannot be read."""
+    """PointCloud2 -> RadarScan, or None (logged) when the cloud cannot be read. A cloud without a header stamp
+    (0: some drivers, e.g. TI's ti_mmwave_rospkg in the RIO demo recording) is stamped on arrival by the node's
+    clock, with one warning per node."""
+    from dataclasses import replace
+
     from msg_adapters import pointcloud2_to_scan
 
     try:
-        return pointcloud2_to_scan(msg, fields)
+        scan = pointcloud2_to_scan(msg, fields)
     except Super4DRError as err:
         node.get_logger().error(f"dropping a radar cloud: {err}")
         return None
+    if scan.stamp_ns == 0:
+        if not getattr(node, "_warned_zero_stamp", False):
+            node._warned_zero_stamp = True
+            node.get_logger().warning("radar clouds carry no header stamp (0): stamped on arrival by this node")
+        scan = replace(scan, stamp_ns=node.get_clock().now().nanoseconds)
+    return scan

@@ -49,6 +49,7 @@ class OdomNode(Node):
         several = len(self.config.input.topics) > 0  # the k-th topic's radar at input.extrinsics[k]
         self.pipeline = OdometryPipeline(self.config, radars=self.config.input.radar_extrinsics() or None)
         self._out_of_order = 0
+        self._fallbacks = 0  # scans skipped or carried by the motion model
         self._warned_xyz_only = False
         self._path = StridedHistory(self.config.map.path_max_poses)  # PoseStamped, thinned over the whole run
         frames = self.config.frames
@@ -109,8 +110,10 @@ class OdomNode(Node):
         if step.time_reset:
             self._path.clear()
             self.get_logger().warning("time went backwards (looped bag?): odometry reset")
-        if step.status in ("skipped", "motion_model"):
-            self.get_logger().warning(f"scan at {scan.stamp_ns * 1e-9:.3f} s: {step.message}")
+        if step.status in ("skipped", "motion_model"):  # at most one line a second (a sparse radar fails often)
+            self._fallbacks += 1
+            self.get_logger().warning(f"scan at {scan.stamp_ns * 1e-9:.3f} s: {step.message} ({self._fallbacks} "
+                                      "such scans so far; the rate is on /diagnostics)", throttle_duration_sec=1.0)
         self.publish_odometry(step.stamp_ns, T_odom_base, step.covariance, step.twist_covariance)
         t_odom = time.perf_counter()
         self.pipeline.integrate(T_odom_base, step)  # after publishing: the map is not on the latency path

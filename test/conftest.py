@@ -27,6 +27,7 @@ VOD_BAGS = SHARED_DATA / "vod_radar_xyz"
 VOD_EXAMPLE = SHARED_DATA / "vod_example_set" / "example_set"
 RAFLOW = SHARED_DATA / "raflow_demo"
 RADARSCENES = SHARED_DATA / "radarscenes" / "seq105"
+TI_MMWAVE = SHARED_DATA / "ti_mmwave_rio"
 
 
 def require(path: Path) -> Path:

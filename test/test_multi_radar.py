@@ -77,7 +77,8 @@ def test_the_node_takes_several_radar_topics_with_their_extrinsics(tmp_path, ros
         stop(node)
     log = (tmp_path / "node.log").read_text()
     assert "'/radar_2/points', '/radar_3/points'" in log
-    pipe = OdometryPipeline(load_yaml(PipelineConfig, root / "extrinsics.yaml"), radars=["base_radar_2", "base_radar_3"])
+    pipe = OdometryPipeline(load_yaml(PipelineConfig, root / "extrinsics.yaml"),
+                            radars=["base_radar_2", "base_radar_3"])
     for i, s in scans:
         if pipe.accepts(s):
             pipe.process(s, i + 1)

@@ -129,14 +129,18 @@ class BagReader:
             yield scan
 
     def radar_scans_of(self, topics: list[str], fields: Any = None) -> Iterator[tuple[int, Any]]:
-        """(index into `topics`, RadarScan) of several radar topics, in log-time order (several radars)."""
+        """(index into `topics`, RadarScan) of several radar topics, in log-time order (several radars). A cloud
+        without a header stamp (0, e.g. TI's ti_mmwave_rospkg driver) is stamped with its log (receive) time."""
+        from dataclasses import replace
+
         from msg_adapters.pointcloud import pointcloud2_to_scan, pointcloud_to_scan
 
         decode = {t: pointcloud2_to_scan if self.topic_type(t, expected=RADAR_TYPES) == POINTCLOUD2
                   else pointcloud_to_scan for t in topics}
         index = {t: i for i, t in enumerate(topics)}
         for m in self.messages(list(topics)):
-            yield index[m.topic], decode[m.topic](m.msg, fields)
+            scan = decode[m.topic](m.msg, fields)
+            yield index[m.topic], scan if scan.stamp_ns else replace(scan, stamp_ns=m.log_time_ns)
 
     def odometry(self, topic: str) -> tuple[list[int], list[Any]]:
         """Stamps (ns) and 4x4 poses of an Odometry topic (e.g. ground truth)."""
