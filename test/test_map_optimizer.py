@@ -115,6 +115,8 @@ def test_map_job_on_a_spool_reports_progress_and_cancels(small_input, tmp_path):
     assert st.state == "done" and st.iteration == 40 and st.keyframes == 12 and st.gaussians > 0, st
     assert job.dense_points is not None and len(job.dense_points) == job.metrics["dense_points"]
     assert (tmp_path / "job" / "gaussians.ply").exists()
+    for f in (tmp_path / "job").iterdir():  # the status names every file written
+        assert not f.is_file() or f.name in st.message, (f.name, st.message)
     # the same spool through the offline CLI
     rc = main(["optimize", "--bag", str(tmp_path / "spool"), "--out", str(tmp_path / "cli"), "--iterations", "10",
                "--quiet"])

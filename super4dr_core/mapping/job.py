@@ -116,9 +116,10 @@ class MapJob:
             self.dense_points, self.dense_colors = result.dense_points, result.dense_colors
             self.metrics = metrics
             cancelled = bool(metrics.get("cancelled"))
+            written = ", ".join(sorted(p.name for p in self.out_dir.iterdir() if p.is_file()))
             self._set(state="cancelled" if cancelled else "done",
                       message=f"{'cancelled; ' if cancelled else ''}{len(self.dense_points)} map points in "
-                              f"{self.out_dir}")
+                              f"{self.out_dir}: {written}")
         except (Super4DRError, OSError, ValueError, RuntimeError) as err:
             log.error("job %s failed: %s", self.job_id, err)
             self._set(state="failed", message=str(err))
