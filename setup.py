@@ -32,7 +32,7 @@ setup(
         "console_scripts": [
             "odom_node = super4dr_ros.odom_node:main",
             "map_optimizer_node = super4dr_ros.map_optimizer_node:main",
-            "super4dr = super4dr_core.cli:main",
+            "super4dr = super4dr_ros.cli:main",
         ],
     },
 )

@@ -1,5 +1,5 @@
-"""`super4dr` command line: odometry, eval, replay, topics, simulate, train, optimize, warm-up (heavy imports
-deferred)."""
+"""`super4dr` offline commands: odometry, eval, topics, simulate, train, optimize, warm-up (heavy imports
+deferred). `replay` (ROS) is added by `super4dr_ros.cli`, the installed `super4dr`."""
 
 from __future__ import annotations
 
@@ -70,25 +70,6 @@ def _cmd_topics(args: argparse.Namespace) -> int:
     with BagReader(args.bag) as bag:
         for t in bag.topics():
             print(f"{t.name:40s} {t.msgtype:40s} {t.count}")
-    return 0
-
-
-def _cmd_replay(args: argparse.Namespace) -> int:
-    # The ROS shell lives in super4dr_ros; importing it here keeps the core free of rclpy at import time.
-    import rclpy
-
-    from super4dr_ros.replay import ReplayOptions, replay
-
-    options = ReplayOptions(rate=args.rate, topics=args.topics, start_s=args.start, duration_s=args.duration,
-                            loop=args.loop, wait_subscribers_s=args.wait, min_subscribers=args.subscribers)
-    rclpy.init()
-    try:
-        n = replay(args.bag, options, log=lambda m: print(m, file=sys.stderr))
-    except KeyboardInterrupt:
-        return 130
-    finally:
-        rclpy.try_shutdown()
-    print(f"replayed {n} messages from {args.bag}", file=sys.stderr)
     return 0
 
 
@@ -209,7 +190,8 @@ def _cmd_warm_up(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser() -> tuple[argparse.ArgumentParser, argparse._SubParsersAction]:
+    """The offline commands; the parser and its subcommands (`super4dr_ros.cli` adds `replay`, which needs ROS)."""
     p = argparse.ArgumentParser(prog="super4dr", description="Super4DR: 4D radar odometry and mapping tools.")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -234,19 +216,6 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--max-diff", type=float, default=0.02, help="stamp association tolerance in s")
     e.add_argument("--out", default=None, help="also write the metrics JSON here")
     e.set_defaults(func=_cmd_eval)
-
-    r = sub.add_parser("replay", help="publish a recording on ROS 2 at recorded timing")
-    r.add_argument("bag", help="rosbag2 directory, .mcap, .db3 or ROS 1 .bag")
-    r.add_argument("--rate", type=float, default=1.0, help="playback rate factor")
-    r.add_argument("--topics", nargs="+", default=None, help="topics to publish (default: all)")
-    r.add_argument("--start", type=float, default=0.0, help="skip the first S seconds")
-    r.add_argument("--duration", type=float, default=None, help="play only D seconds")
-    r.add_argument("--loop", action="store_true", help="play again and again")
-    r.add_argument("--wait", type=float, default=10.0, help="seconds to wait for a subscriber before starting")
-    r.add_argument("--subscribers", type=int, default=1,
-                   help="start once some topic has this many subscribers (e.g. 2 for two nodes on one topic; 0: "
-                        "do not wait)")
-    r.set_defaults(func=_cmd_replay)
 
     s = sub.add_parser("simulate", help="record a simulated 4D radar + camera sequence with ground truth")
     s.add_argument("--scene", default=None, help="street (default), campus, parking or random")
@@ -313,16 +282,22 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("topics", help="list the topics of a recording with types and counts")
     t.add_argument("bag")
     t.set_defaults(func=_cmd_topics)
-    return p
+    return p, sub
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def run(parser: argparse.ArgumentParser, argv: list[str] | None = None) -> int:
+    """Parse and run a command; a Super4DRError is one line on stderr and exit code 2."""
+    args = parser.parse_args(argv)
     try:
         return int(args.func(args))
     except Super4DRError as err:
         print(f"super4dr {args.command}: error: {err}", file=sys.stderr)
         return 2
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The offline commands alone (no ROS); the installed `super4dr` is `super4dr_ros.cli.main`."""
+    return run(build_parser()[0], argv)
 
 
 if __name__ == "__main__":

@@ -60,15 +60,24 @@ def test_map_optimizer_node_reports_a_bad_parameter_in_one_line(tmp_path):
 
 
 def test_core_never_imports_rclpy():
-    mods = [p.relative_to(ROOT).with_suffix("").as_posix().replace("/", ".")
-            for p in (ROOT / "super4dr_core").rglob("*.py") if p.name != "__init__.py"]
-    mods += [p.relative_to(ROOT).with_suffix("").as_posix().replace("/", ".")
-             for p in (ROOT / "msg_adapters").rglob("*.py")]
-    code = "import importlib, sys\n" + "".join(f"importlib.import_module({m!r})\n" for m in mods) + \
-        "bad = [m for m in sys.modules if m.split('.')[0] in ('rclpy', 'sensor_msgs', 'nav_msgs', 'std_msgs')]\n" \
-        "assert not bad, bad\n"
+    """Every super4dr_core and msg_adapters module imports with rclpy, the ROS message packages and super4dr_ros
+    made unimportable, and none names them in an import anywhere (a function-level import included)."""
+    import ast
+
+    files = [p for d in ("super4dr_core", "msg_adapters") for p in (ROOT / d).rglob("*.py")]
+    mods = [p.relative_to(ROOT).with_suffix("").as_posix().replace("/", ".") for p in files
+            if p.name != "__init__.py"]
+    banned = ("rclpy", "sensor_msgs", "nav_msgs", "std_msgs", "geometry_msgs", "super4dr_ros")
+    code = "import importlib, sys\n" + "".join(f"sys.modules[{b!r}] = None\n" for b in banned) + \
+        "".join(f"importlib.import_module({m!r})\n" for m in mods)
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     assert r.returncode == 0, r.stderr
+    for path in files:
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+            bad = [n for n in names if n.split(".")[0] in banned]
+            assert not bad, f"{path.relative_to(ROOT)}:{node.lineno} imports {bad}"
 
 
 def test_package_xml_declares_runtime_dependencies():
