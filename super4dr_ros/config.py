@@ -7,9 +7,10 @@ from typing import Literal
 
 from msg_adapters.fields import FieldConfig
 from super4dr_core.config import bounded
-from super4dr_core.mapping.config import GatherConfig, MapOptimizerConfig
 from super4dr_core.errors import ConfigError
-from super4dr_core.pipeline import MAX_RADARS, ExtrinsicsConfig, FramesConfig, PipelineConfig
+from super4dr_core.frames import MAX_RADARS, ExtrinsicsConfig, FramesConfig
+from super4dr_core.mapping.config import GatherConfig, MapOptimizerConfig
+from super4dr_core.pipeline import PipelineConfig
 
 
 @dataclass

@@ -213,7 +213,7 @@ def _maps(out: Path, bag: Path, dense: np.ndarray | None, mapping: bool, T_odom_
     odometry frame (the reference moved there by the trajectory alignment)."""
     from super4dr_core.eval.maps import crop_to_views, evaluate_maps_in_views
     from super4dr_core.geometry import transform_points
-    from super4dr_core.mapping.export import read_points_colors_ply, read_points_ply
+    from super4dr_core.io.ply import read_points_colors_ply, read_points_ply
     from super4dr_core.mapping.spool import KeyframeSpool
 
     maps: dict = {}

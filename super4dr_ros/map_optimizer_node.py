@@ -38,6 +38,7 @@ from super4dr_core.errors import Super4DRError
 from super4dr_core.mapping.gather import KeyframeGatherer
 from super4dr_core.mapping.job import MapJob
 from super4dr_core.mapping.spool import KeyframeSpool
+from super4dr_core.warmup import warm_up
 from super4dr_ros.config import MapNodeConfig
 from super4dr_ros.node_common import decode_scan, input_qos, spin_node
 from super4dr_ros.params import NodeParameters, usage
@@ -148,10 +149,18 @@ class MapOptimizerNode(Node):
         self._jobs_started += 1
         out = expand_path(self.config.output_dir) / f"job_{job_id}"
         self.job = MapJob(job_id, self.spool, self.config.optimizer, out, voxel_size_m=self.config.map_voxel_m,
-                          max_keyframes=self.config.max_keyframes).start()
+                          max_keyframes=self.config.max_keyframes, prepare=self._job_warm_up(job_id)).start()
         self.get_logger().info(f"job {job_id}: started on {len(self.spool)} keyframes -> {out}")
         response.success, response.message = True, f"job {job_id} started; output {out}"
         return response
+
+    def _job_warm_up(self, job_id: str):
+        """The numba renderer's kernels, loaded from the cache `make setup` filled (compiled, and logged, when an
+        install skipped it): in the job's thread, before it starts."""
+        if self.config.optimizer.backend != "numba":
+            return None
+        log = self.get_logger().info
+        return lambda: warm_up(["render"], log=lambda message: log(f"job {job_id}: {message}"))
 
     def on_cancel(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         if self.job is None or self.job.finished:

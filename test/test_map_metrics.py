@@ -8,13 +8,8 @@ import pytest
 from super4dr_core.errors import EvaluationError
 from super4dr_core.eval.images import psnr, ssim
 from super4dr_core.eval.maps import crop_to_views, evaluate_map
-from super4dr_core.mapping.export import (
-    read_gaussians_ply,
-    read_points_ply,
-    write_gaussians_ply,
-    write_png,
-    write_points_colors_ply,
-)
+from super4dr_core.io.ply import read_points_ply, write_points_colors_ply
+from super4dr_core.mapping.export import read_gaussians_ply, write_gaussians_ply, write_png
 from super4dr_core.mapping.gaussians import init_gaussians
 
 

@@ -55,7 +55,7 @@ def test_replay_optimize_and_publish_a_map_better_than_the_radar_map(recording, 
     from msg_adapters.pointcloud import read_points
     from super4dr_core.eval.maps import crop_to_views, evaluate_map
     from super4dr_core.io.bags import BagReader
-    from super4dr_core.mapping.export import read_points_ply
+    from super4dr_core.io.ply import read_points_ply
     from super4dr_core.mapping.spool import KeyframeSpool
 
     odoms = ros_probe.record(Odometry, "/odom")

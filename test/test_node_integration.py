@@ -13,7 +13,7 @@ from super4dr_core.eval.trajectory import evaluate_odometry
 from super4dr_core.geometry import invert
 from super4dr_core.io.bags import BagReader, BagWriter
 from super4dr_core.io.trajectory_files import read_tum
-from super4dr_core.mapping.export import read_points_ply
+from super4dr_core.io.ply import read_points_ply
 from super4dr_core.types import RadarScan, Trajectory
 
 pytestmark = pytest.mark.timeout(240)

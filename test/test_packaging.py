@@ -80,6 +80,49 @@ def test_core_never_imports_rclpy():
             assert not bad, f"{path.relative_to(ROOT)}:{node.lineno} imports {bad}"
 
 
+def test_no_import_cycle_between_the_core_folders():
+    """super4dr_core's folders (odometry, mapping, eval, io, sim) and top-level modules (pipeline, warmup, cli, ...)
+    as units, an edge for every import statement between two of them (function-level ones included): no cycle,
+    so the layers read top-down."""
+    import ast
+
+    core = ROOT / "super4dr_core"
+
+    def unit(module: str) -> str | None:
+        parts = module.split(".")
+        if parts[0] != "super4dr_core" or len(parts) < 2:
+            return None
+        return parts[1]
+
+    edges: dict[str, dict[str, str]] = {}
+    for path in core.rglob("*.py"):
+        rel = path.relative_to(ROOT).with_suffix("").parts  # ("super4dr_core", unit, ...)
+        if rel[1:] == ("__init__",):
+            continue
+        src = rel[1]
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+            for name in names:
+                dst = unit(name)
+                if dst and dst != src and ((core / dst).is_dir() or (core / f"{dst}.py").exists()):
+                    edges.setdefault(src, {}).setdefault(dst, f"{path.relative_to(ROOT)}:{node.lineno}")
+
+    def path_to(a: str, b: str, seen: set[str]) -> list[str] | None:
+        if a == b:
+            return [b]
+        seen.add(a)
+        for c in edges.get(a, {}):
+            if c not in seen and (rest := path_to(c, b, seen)) is not None:
+                return [a, *rest]
+        return None
+
+    for a, outs in edges.items():
+        for b, where in outs.items():
+            back = path_to(b, a, set())
+            assert back is None, f"import cycle {a} -> {' -> '.join(back)} (first edge at {where})"
+
+
 def test_package_xml_declares_runtime_dependencies():
     xml = (ROOT / "package.xml").read_text()
     assert '<package format="3">' in xml

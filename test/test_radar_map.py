@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from super4dr_core.mapping.export import read_points_ply, write_points_ply
-from super4dr_core.mapping.radar_map import VoxelMap
+from super4dr_core.io.ply import read_points_ply, write_points_ply
+from super4dr_core.voxel_map import VoxelMap
 
 
 def test_voxel_means_and_merging():

@@ -3,11 +3,16 @@ this machine and nothing is downloaded."""
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import math
 
 import numpy as np
 
-__all__ = ["psnr", "ssim"]
+if TYPE_CHECKING:
+    import torch
+
+__all__ = ["psnr", "ssim", "ssim_torch"]
 
 
 def psnr(rendered: np.ndarray, target: np.ndarray) -> float:
@@ -20,11 +25,37 @@ def ssim(rendered: np.ndarray, target: np.ndarray) -> float:
     """Mean SSIM of (H, W, C) images in [0, 1]."""
     import torch
 
-    from super4dr_core.mapping.losses import ssim as ssim_t
-
     a = torch.as_tensor(np.asarray(rendered, np.float32))
     b = torch.as_tensor(np.asarray(target, np.float32))
     if a.dim() == 2:
         a, b = a[..., None], b[..., None]
-    return float(ssim_t(a, b))
+    return float(ssim_torch(a, b))
 
+
+def _window(size: int, sigma: float, channels: int, like: torch.Tensor) -> torch.Tensor:
+    import torch
+
+    x = torch.arange(size, dtype=like.dtype, device=like.device) - (size - 1) / 2
+    g = torch.exp(-(x ** 2) / (2 * sigma ** 2))
+    g = g / g.sum()
+    return (g[:, None] * g[None, :]).expand(channels, 1, size, size).contiguous()
+
+
+def ssim_torch(a: torch.Tensor, b: torch.Tensor, *, window: int = 11, sigma: float = 1.5) -> torch.Tensor:
+    """Mean SSIM of two (H, W, C) image tensors in [0, 1] (gaussian window 11, sigma 1.5, as 3DGS);
+    differentiable: the optimizer's photometric loss uses it."""
+    import torch.nn.functional as F  # torch: deferred, the image metrics on numpy do not need it
+
+    x = a.permute(2, 0, 1)[None]
+    y = b.permute(2, 0, 1)[None]
+    C = x.shape[1]
+    w = _window(window, sigma, C, x)
+    pad = window // 2
+    mu_x = F.conv2d(x, w, padding=pad, groups=C)
+    mu_y = F.conv2d(y, w, padding=pad, groups=C)
+    sxx = F.conv2d(x * x, w, padding=pad, groups=C) - mu_x ** 2
+    syy = F.conv2d(y * y, w, padding=pad, groups=C) - mu_y ** 2
+    sxy = F.conv2d(x * y, w, padding=pad, groups=C) - mu_x * mu_y
+    c1, c2 = 0.01 ** 2, 0.03 ** 2
+    s = ((2 * mu_x * mu_y + c1) * (2 * sxy + c2)) / ((mu_x ** 2 + mu_y ** 2 + c1) * (sxx + syy + c2))
+    return s.mean()

@@ -84,7 +84,7 @@ def plot_maps(maps: dict[str, tuple[np.ndarray, np.ndarray | None]], reference: 
     fig.savefig(top_path, dpi=110)
     plt.close(fig)
 
-    from super4dr_core.mapping.render import Camera
+    from super4dr_core.camera import Camera
 
     # an orbit view of the first map's centre from behind the start, 30 deg above, the map's extent away
     first = next(iter(maps.values()))[0]

@@ -61,8 +61,8 @@ def load_recording(path: str | Path, *, poses: str = "odometry", config=None, ra
     from super4dr_core.config import from_dict, load_yaml
     from super4dr_core.geometry import transform_points
     from super4dr_core.io.bags import BagReader
-    from super4dr_core.mapping.export import read_points_ply
-    from super4dr_core.mapping.radar_map import VoxelMap
+    from super4dr_core.io.ply import read_points_ply
+    from super4dr_core.voxel_map import VoxelMap
     from super4dr_core.pipeline import OdometryPipeline, PipelineConfig
 
     path = Path(path)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections.abc import Callable
 from copy import deepcopy
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -51,8 +52,12 @@ class MapJob:
     still exported); `result` holds the dense map and metrics once `finished`."""
 
     def __init__(self, job_id: str, spool: KeyframeSpool, config: MapOptimizerConfig, out_dir: str | Path, *,
-                 voxel_size_m: float = 0.3, max_keyframes: int = 0) -> None:
+                 voxel_size_m: float = 0.3, max_keyframes: int = 0,
+                 prepare: Callable[[], None] | None = None) -> None:
+        """`prepare`: called first in the job's thread (the node passes the render kernels' warm-up, which
+        compiles them on a first start after an install that skipped `make setup`'s)."""
         self.job_id = job_id
+        self.prepare = prepare
         self.spool = spool
         self.config = deepcopy(config)
         self.out_dir = Path(out_dir)
@@ -104,10 +109,8 @@ class MapJob:
 
         try:
             self._set(state="loading")
-            if self.config.backend == "numba":  # compiled by `make setup`; otherwise now, once, and logged
-                from super4dr_core.warmup import warm_up
-
-                warm_up(["render"], log=lambda message: log.info("job %s: %s", self.job_id, message))
+            if self.prepare is not None:
+                self.prepare()
             inp = self.spool.load(voxel_size_m=self.voxel_size_m, max_keyframes=self.max_keyframes)
             self._set(state="optimizing", keyframes=len(inp.keyframes), radar_points=len(inp.points))
             log.info("job %s: %d keyframes, %d radar points", self.job_id, len(inp.keyframes), len(inp.points))

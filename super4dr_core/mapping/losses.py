@@ -1,35 +1,13 @@
-"""Losses of the map optimization (Sec. IV-D): photometric L_c (Eq. 32), multi-view (Eq. 33), depth, normals (Eq. 35)."""
+"""Losses of the map optimization (Sec. IV-D): photometric L_c (Eq. 32), multi-view (Eq. 33), depth, normals
+(Eq. 35)."""
 
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 
-__all__ = ["depth_loss", "normal_loss", "photometric_loss", "ssim"]
+from super4dr_core.eval.images import ssim_torch as ssim
 
-
-def _window(size: int, sigma: float, channels: int, like: torch.Tensor) -> torch.Tensor:
-    x = torch.arange(size, dtype=like.dtype, device=like.device) - (size - 1) / 2
-    g = torch.exp(-(x ** 2) / (2 * sigma ** 2))
-    g = g / g.sum()
-    return (g[:, None] * g[None, :]).expand(channels, 1, size, size).contiguous()
-
-
-def ssim(a: torch.Tensor, b: torch.Tensor, *, window: int = 11, sigma: float = 1.5) -> torch.Tensor:
-    """Mean SSIM of two (H, W, C) images in [0, 1] (gaussian window 11, sigma 1.5, as 3DGS)."""
-    x = a.permute(2, 0, 1)[None]
-    y = b.permute(2, 0, 1)[None]
-    C = x.shape[1]
-    w = _window(window, sigma, C, x)
-    pad = window // 2
-    mu_x = F.conv2d(x, w, padding=pad, groups=C)
-    mu_y = F.conv2d(y, w, padding=pad, groups=C)
-    sxx = F.conv2d(x * x, w, padding=pad, groups=C) - mu_x ** 2
-    syy = F.conv2d(y * y, w, padding=pad, groups=C) - mu_y ** 2
-    sxy = F.conv2d(x * y, w, padding=pad, groups=C) - mu_x * mu_y
-    c1, c2 = 0.01 ** 2, 0.03 ** 2
-    s = ((2 * mu_x * mu_y + c1) * (2 * sxy + c2)) / ((mu_x ** 2 + mu_y ** 2 + c1) * (sxx + syy + c2))
-    return s.mean()
+__all__ = ["depth_loss", "normal_loss", "photometric_loss"]
 
 
 def photometric_loss(rendered: torch.Tensor, target: torch.Tensor, *, ssim_lambda: float = 0.1,

@@ -60,7 +60,8 @@ def optimize_and_export(inp: MappingInput, config: MapOptimizerConfig, out_dir: 
     import yaml
 
     from super4dr_core.config import to_dict
-    from super4dr_core.mapping.export import write_gaussians_ply, write_png, write_points_colors_ply, write_points_ply
+    from super4dr_core.io.ply import write_points_colors_ply, write_points_ply
+    from super4dr_core.mapping.export import write_gaussians_ply, write_png
 
     out = Path(out_dir)
     (out / "renders").mkdir(parents=True, exist_ok=True)

@@ -243,7 +243,7 @@ class KeyframeSpool:
 
     def points(self, voxel_size_m: float = 0.3, max_voxels: int = 200_000) -> np.ndarray:
         """The radar map: every spooled scan accumulated in a voxel map (as odom_node's map)."""
-        from super4dr_core.mapping.radar_map import VoxelMap
+        from super4dr_core.voxel_map import VoxelMap
 
         vmap = VoxelMap(voxel_size_m, max_voxels)
         for p in sorted(self.radar_dir.glob("scan_*.npy")):
@@ -257,7 +257,7 @@ class KeyframeSpool:
 
     def load(self, *, voxel_size_m: float = 0.3, max_keyframes: int = 0):
         """The spool as a MappingInput (a reference map is read from reference_map.ply beside it, when there)."""
-        from super4dr_core.mapping.export import read_points_ply
+        from super4dr_core.io.ply import read_points_ply
         from super4dr_core.mapping.inputs import MappingInput
 
         kfs = self.keyframes()

@@ -72,7 +72,7 @@ def record(config: SimConfig, out: str | Path, *, progress: bool = False) -> Rec
     from super4dr_core.config import to_dict
     from super4dr_core.io.bags import BagWriter
     from super4dr_core.io.trajectory_files import write_tum
-    from super4dr_core.mapping.export import write_points_ply
+    from super4dr_core.io.ply import write_points_ply
 
     start = time.perf_counter()
     out = Path(out)

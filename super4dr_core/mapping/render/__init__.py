@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import torch
 
 from super4dr_core.errors import ConfigError
-from super4dr_core.mapping.render.camera import Camera
+from super4dr_core.camera import Camera
 from super4dr_core.mapping.render.projection import Projected, project
 
 __all__ = ["BACKENDS", "Camera", "RenderOutput", "available_backends", "render"]
