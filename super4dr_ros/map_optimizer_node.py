@@ -21,7 +21,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 from std_srvs.srv import Trigger
 
@@ -40,7 +40,7 @@ from super4dr_core.mapping.job import MapJob
 from super4dr_core.mapping.spool import KeyframeSpool
 from super4dr_core.warmup import warm_up
 from super4dr_ros.config import MapNodeConfig
-from super4dr_ros.node_common import decode_scan, input_qos, spin_node
+from super4dr_ros.node_common import decode_scan, input_qos, latched_qos, spin_node
 from super4dr_ros.params import NodeParameters, usage
 from super4dr_ros.procs import READY
 
@@ -79,9 +79,7 @@ class MapOptimizerNode(Node):
             self.create_subscription(Image, "camera/image_raw", self.on_image, in_qos)
         if c.input.image_transport in ("compressed", "both"):
             self.create_subscription(CompressedImage, "camera/image_raw/compressed", self.on_compressed, in_qos)
-        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                             reliability=ReliabilityPolicy.RELIABLE)
-        self.map_pub = self.create_publisher(PointCloud2, "~/optimized_map", latched)
+        self.map_pub = self.create_publisher(PointCloud2, "~/optimized_map", latched_qos())
         self.status_pub = self.create_publisher(DiagnosticArray, "~/status", 10)
         self.diagnostics_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_service(Trigger, "~/optimize", self.on_optimize)

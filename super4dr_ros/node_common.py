@@ -7,7 +7,7 @@ from typing import Any
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
 from super4dr_core.errors import Super4DRError
 
@@ -21,6 +21,11 @@ def input_qos(kind: str, latest_only: bool = False) -> QoSProfile:
         return QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST,
                           durability=qos_profile_sensor_data.durability)
     return qos_profile_sensor_data
+
+
+def latched_qos() -> QoSProfile:
+    """Transient local, reliable, depth 1: the last message (a map) reaches a subscriber that joins later."""
+    return QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL, reliability=ReliabilityPolicy.RELIABLE)
 
 
 class SkipCounter:

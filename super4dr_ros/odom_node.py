@@ -9,7 +9,6 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Trigger
@@ -21,7 +20,15 @@ from super4dr_core.pipeline import OdometryPipeline
 from super4dr_core.warmup import warm_up
 from super4dr_ros.config import OdomNodeConfig
 from super4dr_core.config import expand_path
-from super4dr_ros.node_common import ScanHealth, SkipCounter, StridedHistory, decode_scan, input_qos, spin_node
+from super4dr_ros.node_common import (
+    ScanHealth,
+    SkipCounter,
+    StridedHistory,
+    decode_scan,
+    input_qos,
+    latched_qos,
+    spin_node,
+)
 from super4dr_ros.params import NodeParameters, usage
 from super4dr_ros.procs import READY
 
@@ -66,9 +73,7 @@ class OdomNode(Node):
         self.create_timer(1.0, self.report_input)
         self.odom_pub = self.create_publisher(Odometry, "odom", 50)
         self.path_pub = self.create_publisher(Path, "path", 5)
-        latched = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                             reliability=ReliabilityPolicy.RELIABLE)
-        self.map_pub = self.create_publisher(PointCloud2, "map", latched)
+        self.map_pub = self.create_publisher(PointCloud2, "map", latched_qos())
         self.create_service(Trigger, "~/reset", self.on_reset)
         self.create_service(Trigger, "~/save_map", self.on_save_map)
         self._map_published = -np.inf  # time.monotonic() of the last map and path publication

@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -16,7 +16,7 @@ from super4dr_core.eval.images import psnr
 from super4dr_core.mapping.config import MapOptimizerConfig
 from super4dr_core.mapping.gaussians import Gaussians, Keyframe, init_gaussians
 from super4dr_core.mapping.losses import depth_loss, normal_loss, photometric_loss
-from super4dr_core.mapping.strategy import RadarGrowth, RefineContext, Vanilla3DGS
+from super4dr_core.mapping.strategy import RadarGrowth, RefineContext, Vanilla3DGS, make_strategy
 
 __all__ = ["MapOptimizer", "OptimizedMap", "Progress", "scene_scale"]
 
@@ -82,22 +82,15 @@ class MapOptimizer:
                                   "refine_stop_iter": int(n * 0.75),
                                   "reset_every": n // 2 if n >= 2000 else n + 1,  # short runs cannot recover
                                   "seed": c.seed, "max_gaussians": c.max_gaussians}
-        if c.strategy == "vanilla":
-            cls: type[Vanilla3DGS] = Vanilla3DGS
-        else:
-            cls = RadarGrowth
+        if c.strategy == "radar":
             kwargs.update(ground_completion=m.ground_completion, ga_densification=m.ga_densification,
                           sky_decoupling=m.sky_decoupling, nb_pruning=m.nb_pruning,
                           ground_stop_iter=n // 2,
                           # Eq. 31 after the first reset, or from a quarter of a run too short for one (it waited
                           # for a reset there, as 3DGS's size pruning does, and never ran)
                           nb_after=n // 2 if n >= 2000 else n // 4)
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(c.densify) - names)
-        if unknown:
-            raise Super4DRError(f"unknown densify option(s) {unknown} for {cls.__name__}")
         kwargs.update(c.densify)
-        return cls(**kwargs)
+        return make_strategy(c.strategy, **kwargs)
 
     def split(self, n: int) -> tuple[list[int], list[int]]:
         h = self.config.holdout_every

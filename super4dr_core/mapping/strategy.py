@@ -10,7 +10,7 @@ With every module off it is `Vanilla3DGS`.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -305,11 +305,15 @@ class RadarGrowth(Vanilla3DGS):
 
 
 def make_strategy(name: str, **kwargs: Any) -> Vanilla3DGS:
-    """`radar` (RadarGrowth) or `vanilla` (Vanilla3DGS)."""
+    """`radar` (RadarGrowth) or `vanilla` (Vanilla3DGS) built with `kwargs` (their dataclass fields): the one
+    strategy factory (MapOptimizer.strategy() gives it the schedule and the config's `densify` overrides)."""
     from super4dr_core.errors import ConfigError
 
-    if name == "radar":
-        return RadarGrowth(**kwargs)
-    if name == "vanilla":
-        return Vanilla3DGS(**kwargs)
-    raise ConfigError(f"unknown strategy '{name}' (radar or vanilla)")
+    classes: dict[str, type[Vanilla3DGS]] = {"radar": RadarGrowth, "vanilla": Vanilla3DGS}
+    if name not in classes:
+        raise ConfigError(f"unknown strategy '{name}' (radar or vanilla)")
+    cls = classes[name]
+    unknown = sorted(set(kwargs) - {f.name for f in fields(cls)})
+    if unknown:
+        raise ConfigError(f"unknown densify option(s) {unknown} for {cls.__name__}")
+    return cls(**kwargs)
