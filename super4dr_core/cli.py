@@ -15,8 +15,8 @@ def _cmd_odometry(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from super4dr_core.config import from_dict, load_yaml
-    from super4dr_core.errors import ConfigError
     from super4dr_core.eval.trajectory import evaluate_odometry
+    from super4dr_core.frames import radar_extrinsic_names
     from super4dr_core.io.bags import BagReader
     from super4dr_core.pipeline import OdometryPipeline, PipelineConfig
     from super4dr_core.types import Trajectory
@@ -27,10 +27,8 @@ def _cmd_odometry(args: argparse.Namespace) -> int:
         config.model.path = str(args.model)
     topics = list(args.topic)
     several = len(topics) > 1
-    extrinsics = args.extrinsics or [f"base_radar_{k}" for k in range(1, len(topics) + 1)]
-    if several and len(extrinsics) != len(topics):
-        raise ConfigError(f"--extrinsics needs one name per --topic ({len(topics)}), got {extrinsics}")
-    pipeline = OdometryPipeline(config, radars=extrinsics if several else None)
+    pipeline = OdometryPipeline(config, radars=radar_extrinsic_names(len(topics), args.extrinsics or ())
+                                if several else None)
     out = Path(args.out)
     with BagReader(args.bag) as bag:
         total = sum(bag.count(t) for t in topics)

@@ -33,13 +33,21 @@ def expand_path(path: str | Path) -> Path:
     return Path(os.path.expanduser(os.path.expandvars(text))).absolute()
 
 
+def range_text(bounds: tuple[float | None, float | None]) -> str:
+    """"[lo, hi]" of a `bounded` field's range, an open end as -inf / inf ("" when both are open)."""
+    lo, hi = bounds
+    if lo is None and hi is None:
+        return ""
+    return f"[{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}]"
+
+
 def range_error(name: str, value: Any, bounds: tuple[float | None, float | None]) -> str | None:
     """Why `value` is outside the inclusive `bounds` of a `bounded` field (None: inside, or not a number)."""
     lo, hi = bounds
     if not isinstance(value, (int, float)) or isinstance(value, bool):
         return None
     if (lo is not None and value < lo) or (hi is not None and value > hi):
-        return f"{name} must be in [{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}], got {value!r}"
+        return f"{name} must be in {range_text(bounds)}, got {value!r}"
     return None
 
 

@@ -19,6 +19,21 @@ class FramesConfig:
 
 MAX_RADARS = 8
 IDENTITY_POSE = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+# the extrinsics a radar can be mounted at: the one radar's, and those of several (base_radar_1 .. _8)
+RADAR_EXTRINSICS = ("base_radar", *(f"base_radar_{k}" for k in range(1, MAX_RADARS + 1)))
+
+
+def radar_extrinsic_names(count: int, names: list[str] | tuple[str, ...] = ()) -> list[str]:
+    """The extrinsic of each of `count` radars: `names`, or base_radar_1 .. base_radar_<count>. ConfigError for
+    more than MAX_RADARS, a count that differs from the names' or a name that is not a radar extrinsic."""
+    if count > MAX_RADARS:
+        raise ConfigError(f"at most {MAX_RADARS} radars, got {count}")
+    if names and len(names) != count:
+        raise ConfigError(f"one extrinsic name per radar topic ({count}), got {list(names)}")
+    unknown = sorted(set(names) - set(RADAR_EXTRINSICS))
+    if unknown:
+        raise ConfigError(f"unknown radar extrinsic(s) {unknown}; known: {list(RADAR_EXTRINSICS)}")
+    return list(names) or list(RADAR_EXTRINSICS[1:count + 1])
 
 
 @dataclass
@@ -39,8 +54,7 @@ class ExtrinsicsConfig:
     base_radar_8: tuple[float, ...] = IDENTITY_POSE  # ... of the 8th
 
     def validate(self) -> None:
-        names = ["base_radar", "radar_camera"] + [f"base_radar_{k}" for k in range(1, MAX_RADARS + 1)]
-        for name in names:
+        for name in ("radar_camera", *RADAR_EXTRINSICS):
             v = getattr(self, name)
             if len(v) != 7:
                 raise ConfigError(f"extrinsics.{name} needs 7 values (x y z qx qy qz qw), got {v}")

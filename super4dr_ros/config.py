@@ -8,7 +8,7 @@ from typing import Literal
 from msg_adapters.fields import FieldConfig
 from super4dr_core.config import bounded
 from super4dr_core.errors import ConfigError
-from super4dr_core.frames import MAX_RADARS, ExtrinsicsConfig, FramesConfig
+from super4dr_core.frames import ExtrinsicsConfig, FramesConfig, radar_extrinsic_names
 from super4dr_core.mapping.config import GatherConfig, MapOptimizerConfig
 from super4dr_core.pipeline import PipelineConfig
 
@@ -24,18 +24,16 @@ class InputConfig:
     extrinsics: list[str] = field(default_factory=list)
 
     def validate(self) -> None:
-        if len(self.topics) > MAX_RADARS or len(set(self.topics)) != len(self.topics):
-            raise ConfigError(f"input.topics: at most {MAX_RADARS} different topics, got {self.topics}")
-        if self.extrinsics and len(self.extrinsics) != len(self.topics):
-            raise ConfigError(f"input.extrinsics needs one name per topic of input.topics, got {self.extrinsics}")
-        known = {"base_radar", *(f"base_radar_{k}" for k in range(1, MAX_RADARS + 1))}
-        if set(self.extrinsics) - known:
-            raise ConfigError(f"input.extrinsics: unknown {sorted(set(self.extrinsics) - known)}; known: "
-                              f"{sorted(known)}")
+        if len(set(self.topics)) != len(self.topics):
+            raise ConfigError(f"input.topics: each topic once, got {self.topics}")
+        try:
+            self.radar_extrinsics()
+        except ConfigError as err:
+            raise ConfigError(f"input.topics / input.extrinsics: {err}") from None
 
     def radar_extrinsics(self) -> list[str]:
         """Several radars: the extrinsic of each topic (empty for the one radar)."""
-        return list(self.extrinsics) or [f"base_radar_{k}" for k in range(1, len(self.topics) + 1)]
+        return radar_extrinsic_names(len(self.topics), self.extrinsics) if self.topics else []
 
 
 @dataclass

@@ -10,6 +10,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
 from super4dr_core.errors import Super4DRError
+from super4dr_ros.params import wants_help
 
 
 def input_qos(kind: str, latest_only: bool = False) -> QoSProfile:
@@ -81,6 +82,9 @@ class StridedHistory:
         return list(self._kept)
 
 
+FALLBACKS = ("skipped", "motion_model")  # step statuses whose pose the motion model carried
+
+
 class ScanHealth:
     """What the odometry's once-a-second diagnostic says about the scans since the last report: the level
     (0 OK, 1 WARN, 2 ERROR, as diagnostic_msgs) and the reasons: no input, falling behind, registration failing
@@ -98,7 +102,7 @@ class ScanHealth:
     def add(self, status: str, has_doppler: bool, doppler_ok: bool, now: float) -> None:
         self.last_scan = now
         self.scans += 1
-        self.failed += status in ("skipped", "motion_model")
+        self.failed += status in FALLBACKS
         self.doppler_scans += has_doppler
         self.doppler_rejected += has_doppler and not doppler_ok
 
@@ -125,8 +129,6 @@ class ScanHealth:
 def spin_node(make: Callable[[], Any], name: str, args: list[str] | None = None, help_text: str = "") -> None:
     """Init, build the node, spin until Ctrl-C; a configuration error stops it with one line and exit code 2.
     With -h/--help among its own arguments it prints `help_text` and returns (exit code 0) instead."""
-    from super4dr_ros.params import wants_help
-
     if help_text and wants_help(args):
         print(help_text)
         return

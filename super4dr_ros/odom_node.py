@@ -14,13 +14,14 @@ from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Trigger
 
 from msg_adapters import build_odometry, xyz_to_pointcloud2
+from super4dr_core.config import expand_path
 from super4dr_core.errors import Super4DRError
 from super4dr_core.geometry import adjoint, invert
 from super4dr_core.pipeline import OdometryPipeline
 from super4dr_core.warmup import warm_up
 from super4dr_ros.config import OdomNodeConfig
-from super4dr_core.config import expand_path
 from super4dr_ros.node_common import (
+    FALLBACKS,
     ScanHealth,
     SkipCounter,
     StridedHistory,
@@ -115,7 +116,7 @@ class OdomNode(Node):
         if step.time_reset:
             self._path.clear()
             self.get_logger().warning("time went backwards (looped bag?): odometry reset")
-        if step.status in ("skipped", "motion_model"):  # at most one line a second (a sparse radar fails often)
+        if step.status in FALLBACKS:  # at most one line a second (a sparse radar fails often)
             self._fallbacks += 1
             self.get_logger().warning(f"scan at {scan.stamp_ns * 1e-9:.3f} s: {step.message} ({self._fallbacks} "
                                       "such scans so far; the rate is on /diagnostics)", throttle_duration_sec=1.0)

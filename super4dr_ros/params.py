@@ -11,11 +11,20 @@ from __future__ import annotations
 import difflib
 import sys
 import textwrap
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from fnmatch import fnmatch
 from typing import Any, Generic, TypeVar
 
-from super4dr_core.config import ParamSpec, describe, flatten, from_dict, range_error, to_dict, unflatten
+from super4dr_core.config import (
+    ParamSpec,
+    describe,
+    flatten,
+    from_dict,
+    range_error,
+    range_text,
+    to_dict,
+    unflatten,
+)
 from super4dr_core.errors import ConfigError
 
 C = TypeVar("C")
@@ -35,11 +44,9 @@ def _ros_type(kind: str) -> Any:
             "int_list": Parameter.Type.INTEGER_ARRAY, "str_list": Parameter.Type.STRING_ARRAY}[kind]
 
 
-def _range_text(spec: ParamSpec) -> str:
-    lo, hi = spec.range
-    if lo is None and hi is None:
-        return ""
-    return f"[{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}]"
+def _matches(name: str, patterns: Iterable[str]) -> bool:
+    """Whether a parameter is one of the runtime ones (fnmatch patterns)."""
+    return any(fnmatch(name, pattern) for pattern in patterns)
 
 
 def _descriptor(spec: ParamSpec, read_only: bool) -> Any:
@@ -62,19 +69,17 @@ def _descriptor(spec: ParamSpec, read_only: bool) -> Any:
 class NodeParameters(Generic[C]):
     """Declare config `cls` on `node`; `runtime`: fnmatch patterns of the names that may change while it runs.
 
-    `config` is the validated config; `on_change(names)` is called after a runtime change was applied.
-    Raises ConfigError for a start value of the wrong type, out of range or invalid (the node reports it).
+    `config` is the validated config, changed in place by a runtime change. Raises ConfigError for a start value
+    of the wrong type, out of range or invalid (the node reports it).
     """
 
-    def __init__(self, node: Any, cls: type[C], runtime: Iterable[str] = (),
-                 on_change: Callable[[list[str]], None] | None = None) -> None:
+    def __init__(self, node: Any, cls: type[C], runtime: Iterable[str] = ()) -> None:
         from rclpy.exceptions import ParameterException
 
         self.node = node
         self.cls = cls
         self.specs = {s.name: s for s in describe(cls)}
         self.runtime = tuple(runtime)
-        self.on_change = on_change
         overrides = getattr(node, "_parameter_overrides", {})  # rclpy keeps the start values here
         values: dict[str, Any] = {}
         for name, spec in self.specs.items():
@@ -83,7 +88,7 @@ class NodeParameters(Generic[C]):
                 error = range_error(name, overrides[name].value, spec.range)
                 if error:
                     raise ConfigError(error)
-            descriptor = _descriptor(spec, not self.is_runtime(name))
+            descriptor = _descriptor(spec, not _matches(name, self.runtime))
             # an empty list has no type of its own: declared by its type (unset until given), default kept
             default = _ros_type(spec.kind) if spec.default == [] else spec.default
             try:
@@ -94,9 +99,6 @@ class NodeParameters(Generic[C]):
         self.config: C = from_dict(cls, unflatten(values))
         self._warn_unknown(overrides)
         node.add_on_set_parameters_callback(self._on_set)
-
-    def is_runtime(self, name: str) -> bool:
-        return any(fnmatch(name, pattern) for pattern in self.runtime)
 
     @staticmethod
     def _coerce_override(overrides: dict, spec: ParamSpec) -> None:
@@ -142,8 +144,6 @@ class NodeParameters(Generic[C]):
                 target, source = getattr(target, part), getattr(source, part)
             setattr(target, leaf, getattr(source, leaf))
         self.node.get_logger().info("parameters set: " + ", ".join(f"{k}={v!r}" for k, v in changes.items()))
-        if self.on_change is not None:
-            self.on_change(sorted(changes))
         return SetParametersResult(successful=True)
 
 
@@ -154,9 +154,9 @@ def usage(executable: str, node_name: str, cls: type, runtime: Iterable[str], su
              f"--params-file FILE.yaml]", "", summary, "",
              f"Parameters of node '{node_name}' (* : may be changed while it runs, `ros2 param set`):"]
     for spec in describe(cls):
-        extra = ", ".join(x for x in (spec.kind, f"default {spec.default!r}", _range_text(spec),
+        extra = ", ".join(x for x in (spec.kind, f"default {spec.default!r}", range_text(spec.range),
                                        ("one of " + "/".join(spec.choices)) if spec.choices else "") if x)
-        star = "*" if any(fnmatch(spec.name, p) for p in patterns) else " "
+        star = "*" if _matches(spec.name, patterns) else " "
         lines.append(f" {star} {spec.name} ({extra})")
         if spec.description:
             lines += textwrap.wrap(spec.description, 114, initial_indent="      ", subsequent_indent="      ")

@@ -28,7 +28,6 @@ from super4dr_core.odometry.geometric import (
 )
 from super4dr_core.types import RadarScan
 
-
 VELOCITY_BASELINE_S = 0.05  # the motion model's velocity is measured over at least this long (one radar: one scan)
 
 
@@ -59,6 +58,18 @@ class OdometryStep:
     time_reset: bool = False
 
 
+@dataclass
+class _SensorState:
+    """What each radar keeps of its own (several on one platform: each registers against its own past scans,
+    whose scatterers it sees again; another sensor's view of the same objects differs)."""
+
+    local_map: LocalMap
+    threshold: AdaptiveThreshold
+    budget: PointBudget
+    rejections: int = 0  # Doppler velocities rejected in a row
+    doppler: tuple[int, np.ndarray] | None = None  # (stamp, velocity) of the last accepted one, its frame
+
+
 class RadarOdometry:
     """Radar odometry; `register_scan(scan)` returns T_odom_radar, the odom frame being the first scan's radar frame.
 
@@ -76,28 +87,38 @@ class RadarOdometry:
         self.reset()
 
     def reset(self) -> None:
-        # per radar (several on one platform: each registers against its own past scans, whose scatterers it
-        # sees again; another sensor's view of the same objects differs): local map, threshold, point budget
-        self._sensors: dict[int, tuple[LocalMap, AdaptiveThreshold, PointBudget]] = {}
+        self._sensors: dict[int, _SensorState] = {}
         self._use_sensor(0)
         self.net_budget = PointBudget(self.config.preprocess.max_points)  # the network's input: its own ladder
         self.poses: list[np.ndarray] = []
         self.stamps_ns: list[int] = []
         self.covariance = covariance_floor()
         self._velocity_twist = np.zeros(6)  # per second, (t, rotvec) of T_prev_curr
-        self._rejections = 0  # Doppler velocities rejected in a row
-        self._doppler: tuple[int, np.ndarray] | None = None  # (stamp, velocity) of the last accepted one
-        self._sensor_doppler: dict[int, tuple] = {}  # several radars: each one's (_rejections, _doppler)
         self.last_step: OdometryStep | None = None
         if self.learned is not None:
             self.learned.reset()
 
     def _use_sensor(self, sensor: int) -> None:
+        """Make `sensor`'s state the current one."""
         if sensor not in self._sensors:
             cfg = self.config
-            self._sensors[sensor] = (LocalMap(cfg.registration.local_map_scans), AdaptiveThreshold(cfg.registration),
-                                     PointBudget(cfg.preprocess.max_points))
-        self.local_map, self.threshold, self.budget = self._sensors[sensor]
+            self._sensors[sensor] = _SensorState(LocalMap(cfg.registration.local_map_scans),
+                                                 AdaptiveThreshold(cfg.registration),
+                                                 PointBudget(cfg.preprocess.max_points))
+        self._sensor = self._sensors[sensor]
+
+    @property
+    def local_map(self) -> LocalMap:
+        """The current radar's local map (the one radar's, or the scan being registered's)."""
+        return self._sensor.local_map
+
+    @property
+    def threshold(self) -> AdaptiveThreshold:
+        return self._sensor.threshold
+
+    @property
+    def budget(self) -> PointBudget:
+        return self._sensor.budget
 
     @property
     def last_pose(self) -> np.ndarray:
@@ -186,27 +207,27 @@ class RadarOdometry:
         last one; without such a solution it is rejected (trusted again after max_rejections in a row).
         Returns the velocity and whether the guard rejected it."""
         cfg = self.config.doppler
-        if not ego.valid or self._doppler is None:
+        if not ego.valid or self._sensor.doppler is None:
             return self._accept(ego, stamp_ns), False
-        dt = max((stamp_ns - self._doppler[0]) * 1e-9, 0.0)
+        dt = max((stamp_ns - self._sensor.doppler[0]) * 1e-9, 0.0)
         limit = cfg.max_acceleration_mps2 * dt + 1.0
-        jump = float(np.linalg.norm(ego.velocity_mps - self._doppler[1]))
-        if jump <= limit or self._rejections >= cfg.max_rejections:
+        jump = float(np.linalg.norm(ego.velocity_mps - self._sensor.doppler[1]))
+        if jump <= limit or self._sensor.rejections >= cfg.max_rejections:
             return self._accept(ego, stamp_ns), False
-        agree = ~dynamic_mask(xyz, rrv, self._doppler[1], limit)
+        agree = ~dynamic_mask(xyz, rrv, self._sensor.doppler[1], limit)
         if np.count_nonzero(agree) >= cfg.min_inliers:
             guided = estimate_ego_velocity(xyz[agree], rrv[agree], cfg)
-            if guided.valid and np.linalg.norm(guided.velocity_mps - self._doppler[1]) <= limit:
+            if guided.valid and np.linalg.norm(guided.velocity_mps - self._sensor.doppler[1]) <= limit:
                 inliers = np.zeros(len(xyz), dtype=bool)
                 inliers[np.flatnonzero(agree)[guided.inliers]] = True
                 return self._accept(replace(guided, inliers=inliers), stamp_ns), False
-        self._rejections += 1
+        self._sensor.rejections += 1
         return replace(ego, valid=False, reason=f"velocity jumped by {jump:.1f} m/s from the last accepted"), True
 
     def _accept(self, ego: EgoVelocity, stamp_ns: int) -> EgoVelocity:
         if ego.valid:
-            self._rejections = 0
-            self._doppler = (stamp_ns, ego.velocity_mps.copy())
+            self._sensor.rejections = 0
+            self._sensor.doppler = (stamp_ns, ego.velocity_mps.copy())
         return ego
 
     @staticmethod
@@ -243,12 +264,10 @@ class RadarOdometry:
         delta_pred, dt = self._predict(scan.stamp_ns)
         if cfg.doppler.enabled and scan.rrv is not None and len(xyz) >= 3:
             rrv = scan.rrv[keep]
-            self._rejections, self._doppler = self._sensor_doppler.get(sensor, (0, None))
             ego, rejected = self._checked_velocity(estimate_ego_velocity(xyz, rrv, cfg.doppler), xyz, rrv,
                                                    scan.stamp_ns)
-            self._sensor_doppler[sensor] = (self._rejections, self._doppler)
             # movers dropped by this velocity, or by the last accepted one when the guard rejected this one
-            reference = ego.velocity_mps if ego.valid else self._doppler[1] if rejected else None
+            reference = ego.velocity_mps if ego.valid else self._sensor.doppler[1] if rejected else None
             if reference is not None:
                 xyz = xyz[~dynamic_mask(xyz, rrv, reference, cfg.doppler.dynamic_threshold_mps)]
         if T_base_sensor is not None:  # from here on the base frame
