@@ -4,7 +4,14 @@ Duck-typed: every decoder accepts rclpy messages and rosbags messages alike (att
 takes a `MessageFactory` (rclpy classes by default, or rosbags classes for writing bags).
 """
 
-from msg_adapters.builders import build_odometry, build_path, build_tf_message, odometry_to_pose, stamp_to_ns
+from msg_adapters.builders import (
+    build_odometry,
+    build_path,
+    build_tf_message,
+    build_velocity,
+    odometry_to_pose,
+    stamp_to_ns,
+)
 from msg_adapters.factory import MessageFactory, RclpyFactory, RosbagsFactory, default_factory
 from msg_adapters.fields import FieldConfig
 from msg_adapters.image import (
@@ -32,6 +39,7 @@ __all__ = [
     "RclpyFactory",
     "RosbagsFactory",
     "build_odometry",
+    "build_velocity",
     "build_path",
     "build_tf_message",
     "camera_info_to_intrinsics",

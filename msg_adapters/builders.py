@@ -1,4 +1,4 @@
-"""nav_msgs/Odometry and nav_msgs/Path builders, and Odometry -> pose."""
+"""nav_msgs/Odometry, nav_msgs/Path and geometry_msgs/TwistWithCovarianceStamped builders, and Odometry -> pose."""
 
 from __future__ import annotations
 
@@ -11,7 +11,10 @@ from msg_adapters.factory import MessageFactory, default_factory
 from msg_adapters.header import build_header, stamp_to_ns
 from super4dr_core.geometry import matrix_to_quat, pose_from_xyz_quat
 
-__all__ = ["build_odometry", "build_path", "build_pose", "build_tf_message", "odometry_to_pose", "stamp_to_ns"]
+__all__ = [
+    "build_odometry", "build_path", "build_pose", "build_tf_message", "build_velocity", "odometry_to_pose",
+    "stamp_to_ns",
+]
 
 
 def build_pose(T: np.ndarray, factory: MessageFactory) -> Any:
@@ -89,6 +92,28 @@ def build_odometry(
             ),
             covariance=twist_cov,
         ),
+    )
+
+
+# the variance given to what a message carries but nothing estimated (robot_localization and the like then give
+# it no weight); the ROS "-1 in the first element" convention would mark the whole covariance unknown
+UNKNOWN_VARIANCE = 1e6
+
+
+def build_velocity(linear: np.ndarray, linear_covariance: np.ndarray, stamp_ns: int, frame_id: str,
+                   factory: MessageFactory | None = None) -> Any:
+    """geometry_msgs/TwistWithCovarianceStamped of a linear velocity (3,) in `frame_id` with its (3, 3)
+    covariance; the angular part is zero with UNKNOWN_VARIANCE (not measured)."""
+    factory = factory or default_factory()
+    cov = np.zeros((6, 6))
+    cov[:3, :3] = np.asarray(linear_covariance, np.float64)
+    cov[3:, 3:] = np.eye(3) * UNKNOWN_VARIANCE
+    zero = np.zeros(3)
+    twist = factory.make("geometry_msgs/msg/Twist", linear=_vector3(linear, factory), angular=_vector3(zero, factory))
+    return factory.make(
+        "geometry_msgs/msg/TwistWithCovarianceStamped",
+        header=build_header(stamp_ns, frame_id, factory),
+        twist=factory.make("geometry_msgs/msg/TwistWithCovariance", twist=twist, covariance=cov.reshape(36)),
     )
 
 

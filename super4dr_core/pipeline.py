@@ -122,6 +122,21 @@ class OdometryPipeline:
         self.poses.append(T_odom_base)
         return T_odom_base, step
 
+    def ego_velocity(self, step: OdometryStep) -> tuple[np.ndarray, np.ndarray] | None:
+        """The step's Doppler velocity as the base frame's, in the base frame: (v (3,) m/s, covariance (3, 3));
+        None where the scan gave none (no radial velocities, too few points, rejected by the checks).
+
+        v_b = R v_r - w x t for a radar mounted at (R, t) in the base frame (w: the motion model's rotation rate);
+        with several radars the odometry has already done this per sensor."""
+        ego = step.ego_velocity
+        if ego is None or not ego.valid:
+            return None
+        if self.radars:
+            return ego.velocity_mps.copy(), ego.covariance.copy()
+        R, t = self.T_base_radar[:3, :3], self.T_base_radar[:3, 3]
+        omega = R @ self.odometry.angular_velocity
+        return R @ ego.velocity_mps - np.cross(omega, t), R @ ego.covariance @ R.T
+
     def integrate(self, T_odom_base: np.ndarray, step: OdometryStep) -> None:
         """Add the scan's static points to the voxel map."""
         if len(step.points_radar):

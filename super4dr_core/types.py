@@ -59,6 +59,27 @@ class RadarScan:
 
 
 @dataclass
+class ImuSamples:
+    """An IMU's samples: stamps (N,) in ns, gyro (N, 3) in rad/s and specific force (N, 3) in m/s^2 (at rest it
+    points up: +9.81 on an upward axis), both in the IMU frame."""
+
+    stamps_ns: np.ndarray
+    gyro: np.ndarray
+    accel: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.stamps_ns = np.asarray(self.stamps_ns, dtype=np.int64).reshape(-1)
+        self.gyro = np.asarray(self.gyro, dtype=np.float64).reshape(-1, 3)
+        self.accel = np.asarray(self.accel, dtype=np.float64).reshape(-1, 3)
+        if not len(self.stamps_ns) == len(self.gyro) == len(self.accel):
+            raise Super4DRError(f"ImuSamples: {len(self.stamps_ns)} stamps, {len(self.gyro)} gyro, "
+                                f"{len(self.accel)} accelerometer samples")
+
+    def __len__(self) -> int:
+        return int(self.stamps_ns.shape[0])
+
+
+@dataclass
 class Trajectory:
     """Stamped poses T_world_body (K, 4, 4) float64 with stamps (K,) in ns."""
 

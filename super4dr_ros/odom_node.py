@@ -6,14 +6,14 @@ import time
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, TwistWithCovarianceStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Trigger
 
-from msg_adapters import build_odometry, xyz_to_pointcloud2
+from msg_adapters import build_odometry, build_velocity, xyz_to_pointcloud2
 from super4dr_core.config import expand_path
 from super4dr_core.errors import Super4DRError
 from super4dr_core.geometry import adjoint, invert
@@ -74,6 +74,8 @@ class OdomNode(Node):
         self.create_timer(1.0, self.report_input)
         self.odom_pub = self.create_publisher(Odometry, "odom", 50)
         self.path_pub = self.create_publisher(Path, "path", 5)
+        # each scan's Doppler velocity of the base frame (what a radar-inertial filter fuses, as REVE's twist)
+        self.velocity_pub = self.create_publisher(TwistWithCovarianceStamped, "ego_velocity", 50)
         self.map_pub = self.create_publisher(PointCloud2, "map", latched_qos())
         self.create_service(Trigger, "~/reset", self.on_reset)
         self.create_service(Trigger, "~/save_map", self.on_save_map)
@@ -121,6 +123,9 @@ class OdomNode(Node):
             self.get_logger().warning(f"scan at {scan.stamp_ns * 1e-9:.3f} s: {step.message} ({self._fallbacks} "
                                       "such scans so far; the rate is on /diagnostics)", throttle_duration_sec=1.0)
         self.publish_odometry(step.stamp_ns, T_odom_base, step.covariance, step.twist_covariance)
+        velocity = self.pipeline.ego_velocity(step)
+        if velocity is not None:
+            self.velocity_pub.publish(build_velocity(*velocity, step.stamp_ns, self.config.frames.base))
         t_odom = time.perf_counter()
         self.pipeline.integrate(T_odom_base, step)  # after publishing: the map is not on the latency path
         period = self.config.map.publish_period_s

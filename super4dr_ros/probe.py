@@ -20,6 +20,7 @@ class RosProbe:
         self.node = rclpy.create_node(name, context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
+        self._subscriptions: dict[str, Any] = {}
 
     def record(self, msg_type: type, topic: str, *, latched: bool = False) -> list[Any]:
         """A list that fills with every message of `topic` (reliable, keep all; `latched`: transient local, for
@@ -29,8 +30,13 @@ class RosProbe:
         got: list[Any] = []
         qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
-        self.node.create_subscription(msg_type, topic, got.append, qos)
+        self._subscriptions[topic] = self.node.create_subscription(msg_type, topic, got.append, qos)
         return got
+
+    def matched(self, topic: str) -> int:
+        """How many publishers a recorded topic's subscription is matched with (DDS has connected them: what is
+        published from now on arrives; the graph's count_publishers can know of a publisher earlier)."""
+        return self._subscriptions[topic].get_publisher_count()
 
     def spin_until(self, condition: Callable[[], bool], timeout_s: float) -> bool:
         deadline = time.monotonic() + timeout_s

@@ -1,4 +1,4 @@
-"""Odometry / Path builders and Odometry -> pose, on rclpy and rosbags messages."""
+"""Odometry / Path / velocity builders and Odometry -> pose, on rclpy and rosbags messages."""
 
 from __future__ import annotations
 
@@ -6,7 +6,15 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from msg_adapters import RclpyFactory, RosbagsFactory, build_odometry, build_path, odometry_to_pose, xyz_to_pointcloud2
+from msg_adapters import (
+    RclpyFactory,
+    RosbagsFactory,
+    build_odometry,
+    build_path,
+    build_velocity,
+    odometry_to_pose,
+    xyz_to_pointcloud2,
+)
 from msg_adapters.pointcloud import pointcloud2_to_scan
 from super4dr_core.geometry import make_pose
 
@@ -31,6 +39,19 @@ def test_odometry_roundtrip_and_covariance(backend):
 def test_odometry_without_twist_marks_it_unknown():
     msg = build_odometry(np.eye(4), 0, "odom", "base_link", RosbagsFactory())
     assert msg.twist.covariance[0] == -1.0
+
+
+@pytest.mark.parametrize("backend", list(FACTORIES))
+def test_velocity_message_carries_the_linear_part_and_marks_the_angular_unmeasured(backend):
+    cov = np.diag([0.01, 0.02, 0.03])
+    msg = build_velocity(np.array([1.5, -0.5, 0.25]), cov, 1_700_000_000_000_000_123, "base_link", FACTORIES[backend])
+    assert msg.header.frame_id == "base_link"
+    assert msg.header.stamp.sec == 1_700_000_000 and msg.header.stamp.nanosec == 123
+    lin, ang = msg.twist.twist.linear, msg.twist.twist.angular
+    assert (lin.x, lin.y, lin.z) == (1.5, -0.5, 0.25) and (ang.x, ang.y, ang.z) == (0.0, 0.0, 0.0)
+    full = np.asarray(msg.twist.covariance).reshape(6, 6)
+    np.testing.assert_array_equal(full[:3, :3], cov)
+    assert np.all(np.diag(full)[3:] >= 1e6) and not full[:3, 3:].any()
 
 
 @pytest.mark.parametrize("backend", list(FACTORIES))

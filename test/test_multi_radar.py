@@ -75,7 +75,8 @@ def test_the_node_takes_several_radar_topics_with_their_extrinsics(tmp_path, ros
     node = start_node([exe("odom_node"), "--ros-args", "--params-file", str(root / "extrinsics.yaml"), "-p",
                        "input.qos:=reliable", "-p", f"input.topics:=[{', '.join(topics)}]",
                        "-p", f"input.extrinsics:=[{', '.join(names)}]"], tmp_path / "node.log")
-    try:
+    try:  # what the node publishes before the probe is matched with it would be lost (volatile)
+        assert ros_probe.spin_until(lambda: ros_probe.matched("/odom") > 0, 30), "node not up"
         replay = start([exe("super4dr"), "replay", str(bag), "--topics", *topics, "--duration", "25"],
                        tmp_path / "replay.log")
         assert ros_probe.spin_until(lambda: replay.poll() is not None, 120), "replay did not finish"

@@ -37,7 +37,8 @@ def test_replayed_vod_bag_matches_offline_cli(vod_bag, tmp_path, ros_probe):
     node = _node(tmp_path, "input.qos:=reliable")
     code = None
     try:
-        assert ros_probe.spin_until(lambda: ros_probe.node.count_publishers("/odom") > 0, 20), "node not up"
+        # matched, not just known to the graph: what the node publishes before the match is lost (volatile)
+        assert ros_probe.spin_until(lambda: ros_probe.matched("/odom") > 0, 20), "node not up"
         replay = start([exe("super4dr"), "replay", str(vod_bag), "--rate", "2", "--topics", "/radar/points"],
                        tmp_path / "replay.log")
         assert ros_probe.spin_until(lambda: len(odoms) >= 267, 120), f"{len(odoms)} of 267 odometry messages"

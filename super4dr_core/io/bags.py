@@ -7,11 +7,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+from msg_adapters.header import stamp_to_ns
 from super4dr_core.errors import BagError
+from super4dr_core.types import ImuSamples
 
 POINTCLOUD2 = "sensor_msgs/msg/PointCloud2"
 POINTCLOUD1 = "sensor_msgs/msg/PointCloud"
 ODOMETRY = "nav_msgs/msg/Odometry"
+IMU = "sensor_msgs/msg/Imu"
 RADAR_TYPES = (POINTCLOUD2, POINTCLOUD1)
 
 
@@ -153,6 +156,18 @@ class BagReader:
             stamps.append(s)
             poses.append(T)
         return stamps, poses
+
+    def imu(self, topic: str) -> ImuSamples:
+        """An Imu topic's samples, stamped by their headers (the IMU driver's clock, which need not be the log's:
+        a re-recorded bag keeps the old stamps)."""
+        self.topic_type(topic, expected=(IMU,))
+        stamps, gyro, accel = [], [], []
+        for m in self.messages([topic]):
+            stamps.append(stamp_to_ns(m.msg.header.stamp))
+            w, a = m.msg.angular_velocity, m.msg.linear_acceleration
+            gyro.append((w.x, w.y, w.z))
+            accel.append((a.x, a.y, a.z))
+        return ImuSamples(stamps, gyro, accel)
 
     def count(self, topic: str) -> int:
         self.topic_type(topic)

@@ -124,6 +124,11 @@ class RadarOdometry:
     def last_pose(self) -> np.ndarray:
         return self.poses[-1] if self.poses else np.eye(4)
 
+    @property
+    def angular_velocity(self) -> np.ndarray:
+        """The motion model's rotation rate (3,), rad/s, in the odometry's frame (the radar's, or the base's)."""
+        return self._velocity_twist[3:].copy()
+
     def _predict(self, stamp_ns: int) -> tuple[np.ndarray, float]:
         dt = (stamp_ns - self.stamps_ns[-1]) * 1e-9 if self.stamps_ns else 0.0
         return se3_exp(self._velocity_twist * dt), dt
@@ -242,7 +247,7 @@ class RadarOdometry:
     def _velocity_in_base(self, ego: EgoVelocity, T_base_sensor: np.ndarray) -> EgoVelocity:
         """A mounted sensor's velocity (its frame) as the base's: v_b = R v_s - w x t, w the motion model's."""
         R, t = T_base_sensor[:3, :3], T_base_sensor[:3, 3]
-        omega = self._velocity_twist[3:]
+        omega = self.angular_velocity
         return replace(ego, velocity_mps=R @ ego.velocity_mps - np.cross(omega, t),
                        covariance=R @ ego.covariance @ R.T)
 
