@@ -38,8 +38,8 @@ def _cmd_odometry(args: argparse.Namespace) -> int:
             if not pipeline.accepts(scan):
                 statuses["out_of_order"] = statuses.get("out_of_order", 0) + 1
                 continue
-            _, step = pipeline.process(scan, i + 1 if several else 0)
-            statuses[step.status] = statuses.get(step.status, 0) + 1
+            status = pipeline.process(scan, i + 1 if several else 0).status
+            statuses[status] = statuses.get(status, 0) + 1
         gt = bag.odometry(args.gt_topic) if args.gt_topic else None
     paths = pipeline.save(out)
     summary = {"scans": len(pipeline.poses), "statuses": statuses, "files": paths}

@@ -5,14 +5,15 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from msg_adapters.fields import FieldConfig
 from super4dr_core.config import bounded
 from super4dr_core.errors import ConfigError
 from super4dr_core.frames import ExtrinsicsConfig, FramesConfig
-from super4dr_core.geometry import invert, transform_points
+from super4dr_core.geometry import adjoint, invert, transform_points
 from super4dr_core.odometry.config import OdometryConfig
-from super4dr_core.odometry.estimator import OdometryStep, RadarOdometry
+from super4dr_core.odometry.estimator import OdometryStep, RadarOdometry, Status
 from super4dr_core.types import RadarScan, Trajectory
 from super4dr_core.voxel_map import VoxelMap
 
@@ -51,6 +52,26 @@ class PipelineConfig(OdometryConfig):
                               registration=self.registration, doppler=self.doppler, model=self.model)
 
 
+@dataclass(frozen=True)
+class ScanEstimate:
+    """The pipeline's estimate at one scan, in REP 105's frames: the pose of the base in odom (the first base
+    frame), the twist and the Doppler velocity in the base frame. Covariances are 6x6 in (x, y, z, rot x, rot y,
+    rot z) order (the twist's per s^2); None where there is no estimate (the first scan's twist; a scan without a
+    Doppler velocity that passed its checks)."""
+
+    stamp_ns: int
+    T_odom_base: np.ndarray
+    pose_covariance: np.ndarray
+    status: Status
+    message: str
+    step: OdometryStep  # the odometry's own report (its frame; the static points used)
+    linear_velocity: np.ndarray | None = None  # m/s, from the previous pose
+    angular_velocity: np.ndarray | None = None  # rad/s, rotation vector rate
+    twist_covariance: np.ndarray | None = None
+    doppler_velocity: np.ndarray | None = None  # m/s, of this scan's radial velocities (lever arm applied)
+    doppler_covariance: np.ndarray | None = None  # (3, 3)
+
+
 class OdometryPipeline:
     """Scans in, T_odom_base out; keeps the trajectory and the accumulated voxel map (in the odom frame).
 
@@ -64,6 +85,7 @@ class OdometryPipeline:
     """
 
     REORDER_S = 1.0
+    RATE_WINDOW_S = 0.5  # the rotation rate for a mount's lever arm is averaged over this
 
     def __init__(self, config: PipelineConfig | None = None, radars: list[str] | None = None) -> None:
         self.config = config or PipelineConfig()
@@ -88,11 +110,11 @@ class OdometryPipeline:
         self.stamps_ns.clear()
         self.poses.clear()
 
-    def process(self, scan: RadarScan, sensor: int = 0) -> tuple[np.ndarray, OdometryStep]:
-        """Register one scan and add it to the map: (T_odom_base (4, 4), the odometry's step report)."""
-        T_odom_base, step = self.register(scan, sensor)
-        self.integrate(T_odom_base, step)
-        return T_odom_base, step
+    def process(self, scan: RadarScan, sensor: int = 0) -> ScanEstimate:
+        """Register one scan and add it to the map."""
+        estimate = self.register(scan, sensor)
+        self.integrate(estimate)
+        return estimate
 
     def accepts(self, scan: RadarScan) -> bool:
         """False for a scan of several radars' that is older than the last registered one (but by less than
@@ -102,45 +124,67 @@ class OdometryPipeline:
         behind = (self.stamps_ns[-1] - scan.stamp_ns) * 1e-9
         return not 0 < behind < self.REORDER_S
 
-    def register(self, scan: RadarScan, sensor: int = 0) -> tuple[np.ndarray, OdometryStep]:
+    def register(self, scan: RadarScan, sensor: int = 0) -> ScanEstimate:
         """The pose part of `process` (a node publishes it before `integrate` adds the scan to the map);
         `sensor`: which of several radars (1 .. radars) took the scan."""
         if bool(sensor) != bool(self.radars) or sensor > self.radars:
             raise ConfigError(f"scan of radar {sensor} in a pipeline of {self.radars or 'one'} radar(s)")
         if sensor:
-            T_odom_radar = self.odometry.register_scan(scan, T_base_sensor=self._T_base_sensor[sensor - 1],
-                                                       sensor=sensor)
+            step = self.odometry.estimate(scan, T_base_sensor=self._T_base_sensor[sensor - 1], sensor=sensor)
         else:
-            T_odom_radar = self.odometry.register_scan(scan)
-        step = self.odometry.last_step
-        assert step is not None
+            step = self.odometry.estimate(scan)
         if step.time_reset:  # the odometry has reset itself
             self._clear_outputs()
         # odom is the base frame at the first scan: T_odom_base = T_base_radar T_radar0_radar T_radar_base
-        T_odom_base = self.T_base_radar @ T_odom_radar @ self.T_radar_base
+        T_odom_base = self.T_base_radar @ step.T_odom_radar @ self.T_radar_base
         self.stamps_ns.append(step.stamp_ns)
         self.poses.append(T_odom_base)
-        return T_odom_base, step
+        # the odometry's covariances are of its own frame's pose and twist: the base's move by the mount's adjoint
+        Ad = adjoint(self.T_base_radar)
+        twist: dict = {}
+        if len(self.stamps_ns) >= 2 and self.stamps_ns[-1] > self.stamps_ns[-2]:  # from the previous pose
+            dt = (self.stamps_ns[-1] - self.stamps_ns[-2]) * 1e-9
+            delta = invert(self.poses[-2]) @ T_odom_base
+            twist = dict(linear_velocity=delta[:3, 3] / dt,
+                         angular_velocity=Rotation.from_matrix(delta[:3, :3]).as_rotvec() / dt,
+                         twist_covariance=None if step.twist_covariance is None
+                         else Ad @ step.twist_covariance @ Ad.T)
+        doppler = self._doppler_in_base(step)
+        return ScanEstimate(stamp_ns=step.stamp_ns, T_odom_base=T_odom_base,
+                            pose_covariance=Ad @ step.covariance @ Ad.T, status=step.status, message=step.message,
+                            step=step, doppler_velocity=None if doppler is None else doppler[0],
+                            doppler_covariance=None if doppler is None else doppler[1], **twist)
 
-    def ego_velocity(self, step: OdometryStep) -> tuple[np.ndarray, np.ndarray] | None:
-        """The step's Doppler velocity as the base frame's, in the base frame: (v (3,) m/s, covariance (3, 3));
-        None where the scan gave none (no radial velocities, too few points, rejected by the checks).
+    def _doppler_in_base(self, step: OdometryStep) -> tuple[np.ndarray, np.ndarray] | None:
+        """The step's Doppler velocity as the base frame's, in the base frame, with its covariance.
 
-        v_b = R v_r - w x t for a radar mounted at (R, t) in the base frame (w: the motion model's rotation rate);
-        with several radars the odometry has already done this per sensor."""
+        v_b = R v_r - w x t for a radar mounted at (R, t) in the base frame, w the base's rotation rate over the last
+        RATE_WINDOW_S (one step's rate is too noisy: 0.2 rad/s on the simulated street, 0.7 m/s at a 3.6 m lever
+        arm); with several radars the odometry has already done this per sensor."""
         ego = step.ego_velocity
         if ego is None or not ego.valid:
             return None
         if self.radars:
             return ego.velocity_mps.copy(), ego.covariance.copy()
         R, t = self.T_base_radar[:3, :3], self.T_base_radar[:3, 3]
-        omega = R @ self.odometry.angular_velocity
-        return R @ ego.velocity_mps - np.cross(omega, t), R @ ego.covariance @ R.T
+        return R @ ego.velocity_mps - np.cross(self._rotation_rate(), t), R @ ego.covariance @ R.T
 
-    def integrate(self, T_odom_base: np.ndarray, step: OdometryStep) -> None:
+    def _rotation_rate(self) -> np.ndarray:
+        """The base's mean rotation rate (rad/s, base frame) over the last RATE_WINDOW_S of poses."""
+        j = len(self.stamps_ns) - 1
+        while j > 0 and (self.stamps_ns[-1] - self.stamps_ns[j]) * 1e-9 < self.RATE_WINDOW_S:
+            j -= 1
+        span = (self.stamps_ns[-1] - self.stamps_ns[j]) * 1e-9
+        if span <= 0:
+            return np.zeros(3)
+        return Rotation.from_matrix(self.poses[j][:3, :3].T @ self.poses[-1][:3, :3]).as_rotvec() / span
+
+    def integrate(self, estimate: ScanEstimate) -> None:
         """Add the scan's static points to the voxel map."""
-        if len(step.points_radar):
-            self.map.add(transform_points(T_odom_base @ self.T_base_radar, step.points_radar), T_odom_base[:3, 3])
+        points = estimate.step.points_radar
+        if len(points):
+            T = estimate.T_odom_base
+            self.map.add(transform_points(T @ self.T_base_radar, points), T[:3, 3])
 
     def trajectory(self) -> Trajectory:
         return Trajectory(np.asarray(self.stamps_ns, dtype=np.int64),

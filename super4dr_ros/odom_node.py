@@ -9,15 +9,13 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, TwistWithCovarianceStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.node import Node
-from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Trigger
 
 from msg_adapters import build_odometry, build_velocity, xyz_to_pointcloud2
 from super4dr_core.config import expand_path
 from super4dr_core.errors import Super4DRError
-from super4dr_core.geometry import adjoint, invert
-from super4dr_core.pipeline import OdometryPipeline
+from super4dr_core.pipeline import OdometryPipeline, ScanEstimate
 from super4dr_core.warmup import warm_up
 from super4dr_ros.config import OdomNodeConfig
 from super4dr_ros.node_common import (
@@ -111,23 +109,19 @@ class OdomNode(Node):
             self._warned_xyz_only = True
             self.get_logger().warning("radar clouds have no radial-velocity field: Doppler prior and moving-point "
                                       "rejection are off (xyz-only odometry)")
-        T_odom_base, step = self.pipeline.register(scan, sensor)
+        estimate = self.pipeline.register(scan, sensor)
         has_doppler = scan.rrv is not None and self.config.doppler.enabled
-        self._health.add(step.status, has_doppler, step.ego_velocity is not None and step.ego_velocity.valid,
-                         time.monotonic())
-        if step.time_reset:
+        self._health.add(estimate.status, has_doppler, estimate.doppler_velocity is not None, time.monotonic())
+        if estimate.step.time_reset:
             self._path.clear()
             self.get_logger().warning("time went backwards (looped bag?): odometry reset")
-        if step.status in FALLBACKS:  # at most one line a second (a sparse radar fails often)
+        if estimate.status in FALLBACKS:  # at most one line a second (a sparse radar fails often)
             self._fallbacks += 1
-            self.get_logger().warning(f"scan at {scan.stamp_ns * 1e-9:.3f} s: {step.message} ({self._fallbacks} "
+            self.get_logger().warning(f"scan at {scan.stamp_ns * 1e-9:.3f} s: {estimate.message} ({self._fallbacks} "
                                       "such scans so far; the rate is on /diagnostics)", throttle_duration_sec=1.0)
-        self.publish_odometry(step.stamp_ns, T_odom_base, step.covariance, step.twist_covariance)
-        velocity = self.pipeline.ego_velocity(step)
-        if velocity is not None:
-            self.velocity_pub.publish(build_velocity(*velocity, step.stamp_ns, self.config.frames.base))
+        self.publish_estimate(estimate)
         t_odom = time.perf_counter()
-        self.pipeline.integrate(T_odom_base, step)  # after publishing: the map is not on the latency path
+        self.pipeline.integrate(estimate)  # after publishing: the map is not on the latency path
         period = self.config.map.publish_period_s
         if period > 0 and time.monotonic() - self._map_published >= period:
             # here, right after a scan, not on a timer: the cost (a 200,000-point map: 10-40 ms) falls in the gap
@@ -136,24 +130,12 @@ class OdomNode(Node):
             self.publish_map_and_path()
         self._timings.append((1e3 * (t_odom - t0), 1e3 * (time.perf_counter() - t0)))
 
-    def publish_odometry(self, stamp_ns: int, T_odom_base: np.ndarray, cov_radar: np.ndarray,
-                         twist_cov_radar: np.ndarray | None = None) -> None:
+    def publish_estimate(self, e: ScanEstimate) -> None:
+        """/odom (and the path, tf) and, when the scan had one, its Doppler velocity."""
         frames = self.config.frames
-        # the core's covariances are of the radar's pose (odom = the first radar frame) and its twist; the
-        # message's are of base_link in odom (= the first base frame): both move by the mount's adjoint
-        Ad = adjoint(self.pipeline.T_base_radar)
-        cov = Ad @ cov_radar @ Ad.T
-        twist_cov = None if twist_cov_radar is None else Ad @ twist_cov_radar @ Ad.T
-        lin = ang = None
-        stamps, poses = self.pipeline.stamps_ns, self.pipeline.poses
-        if len(stamps) >= 2 and stamps[-1] > stamps[-2]:  # twist from the previous pose, in the child frame
-            dt = (stamps[-1] - stamps[-2]) * 1e-9
-            delta = invert(poses[-2]) @ poses[-1]
-            lin = delta[:3, 3] / dt
-            ang = Rotation.from_matrix(delta[:3, :3]).as_rotvec() / dt
-        msg = build_odometry(T_odom_base, stamp_ns, frames.odom, frames.base, pose_covariance=cov,
-                             linear_velocity=lin, angular_velocity=ang,
-                             twist_covariance=twist_cov if lin is not None else None)
+        msg = build_odometry(e.T_odom_base, e.stamp_ns, frames.odom, frames.base, pose_covariance=e.pose_covariance,
+                             linear_velocity=e.linear_velocity, angular_velocity=e.angular_velocity,
+                             twist_covariance=e.twist_covariance)
         self.odom_pub.publish(msg)
         pose = PoseStamped()
         pose.header, pose.pose = msg.header, msg.pose.pose
@@ -168,6 +150,9 @@ class OdomNode(Node):
             tf.transform.translation.x, tf.transform.translation.y, tf.transform.translation.z = p.x, p.y, p.z
             tf.transform.rotation = q
             self.tf_broadcaster.sendTransform(tf)
+        if e.doppler_velocity is not None:
+            self.velocity_pub.publish(build_velocity(e.doppler_velocity, e.doppler_covariance, e.stamp_ns,
+                                                     frames.base))
 
     def report_input(self) -> None:
         """Once a second: the input's counts on /diagnostics, and a warning when scans were skipped in it."""

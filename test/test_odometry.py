@@ -197,3 +197,37 @@ def test_step_covariance_moves_to_odom_by_the_adjoint():
     eps = np.array([se3_log(T @ se3_exp(e) @ invert(T)) for e in eta])
     expected = adjoint(T) @ Q @ adjoint(T).T
     np.testing.assert_allclose(np.cov(eps.T), expected, atol=0.05 * np.abs(expected).max())
+
+
+def test_pipeline_estimate_is_in_the_base_frame():
+    """The pipeline's named estimate per scan (what odom_node publishes): pose of base_link in odom, its twist and
+    the Doppler velocity in base_link, against the simulator's ground truth (radar 3.6 m ahead of and 0.7 m above
+    base_link, 11 m/s). Horizontal velocity (the street's radar sees little elevation, so v_z is loose: up to 1 m/s
+    off) measured: median error 0.16 m/s from the poses, 0.13 from the Doppler (the lever arm applied with the rate
+    over 0.5 s; with one step's rate 0.16)."""
+    from super4dr_core.config import from_dict
+    from super4dr_core.geometry import invert
+    from super4dr_core.pipeline import OdometryPipeline, PipelineConfig
+    from super4dr_core.sim.config import SimConfig
+    from super4dr_core.sim.simulator import Simulator
+
+    sim = Simulator(SimConfig(scene="street", seconds=6.0, seed=0))
+    gt = sim.ground_truth(sim.radar_times)
+    p = OdometryPipeline(from_dict(PipelineConfig, {"extrinsics": sim.extrinsics()}))
+    estimates = [p.process(sim.radar_scan(k).scan) for k in range(len(sim.radar_times))]
+    assert estimates[0].linear_velocity is None and estimates[0].twist_covariance is None
+    v_pose, v_doppler = [], []
+    for k in range(1, len(estimates)):
+        e = estimates[k]
+        np.testing.assert_array_equal(e.T_odom_base, p.poses[k])
+        assert np.all(np.linalg.eigvalsh(e.pose_covariance) > 0)
+        if e.status != "registered":
+            continue
+        dt = (gt.stamps_ns[k] - gt.stamps_ns[k - 1]) * 1e-9
+        v_gt = (invert(gt.poses[k - 1]) @ gt.poses[k])[:3, 3] / dt  # base_link's, in base_link
+        v_pose.append(np.linalg.norm(e.linear_velocity[:2] - v_gt[:2]))
+        if e.doppler_velocity is not None:
+            v_doppler.append(np.linalg.norm(e.doppler_velocity[:2] - v_gt[:2]))
+    assert len(v_pose) > 0.8 * len(estimates) and len(v_doppler) > 0.9 * len(v_pose)
+    print(f"median horizontal velocity error: poses {np.median(v_pose):.3f} m/s, Doppler {np.median(v_doppler):.3f}")
+    assert np.median(v_pose) < 0.25 and np.median(v_doppler) < 0.25, (np.median(v_pose), np.median(v_doppler))

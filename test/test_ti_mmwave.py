@@ -58,9 +58,8 @@ def test_doppler_velocity_follows_the_imu_integrated_motion():
         pipeline = OdometryPipeline(from_dict(PipelineConfig, {"extrinsics": {"base_radar": base_radar}}))
         out = []
         for scan in scans:
-            _, step = pipeline.process(scan)
-            v = pipeline.ego_velocity(step)
-            out.append(np.full(3, np.nan) if v is None else v[0])
+            v = pipeline.process(scan).doppler_velocity
+            out.append(np.full(3, np.nan) if v is None else v)
         return np.array(out)
 
     v = velocities(_base_radar(root))

@@ -93,7 +93,7 @@ def load_recording(path: str | Path, *, poses: str = "odometry", config=None, ra
                 if gt is None:
                     pipeline.process(scan)
                 else:  # the odometry's static points (movers, ghosts removed), placed by the ground truth below
-                    static.append((scan.stamp_ns, pipeline.register(scan)[1].points_radar))
+                    static.append((scan.stamp_ns, pipeline.register(scan).step.points_radar))
             elif m.topic == info_topic:
                 if intr is None:
                     intr = camera_info_to_intrinsics(m.msg)

@@ -71,10 +71,11 @@ class _SensorState:
 
 
 class RadarOdometry:
-    """Radar odometry; `register_scan(scan)` returns T_odom_radar, the odom frame being the first scan's radar frame.
+    """Radar odometry; `estimate(scan)` reports the scan's step (its T_odom_radar, the odom frame being the first
+    scan's radar frame), `register_scan(scan)` returns just the pose.
 
     Sparse or empty scans are skipped and the constant-velocity model carries the pose; a scan older than the last
-    one (a looped bag) resets the odometry (`last_step.time_reset`).
+    one (a looped bag) resets the odometry (the step's `time_reset`). `last_step` keeps the last report.
     """
 
     def __init__(self, config: OdometryConfig | None = None) -> None:
@@ -133,7 +134,7 @@ class RadarOdometry:
         dt = (stamp_ns - self.stamps_ns[-1]) * 1e-9 if self.stamps_ns else 0.0
         return se3_exp(self._velocity_twist * dt), dt
 
-    def _commit(self, step: OdometryStep, dt: float, cov_step: np.ndarray) -> np.ndarray:
+    def _commit(self, step: OdometryStep, dt: float, cov_step: np.ndarray) -> OdometryStep:
         """Append the step's pose; the pose covariance grows by the step's uncertainty `cov_step` (in the new
         radar frame: the registration fused with the motion prior, the motion model, the network), transported
         to odom by the adjoint of the new pose."""
@@ -158,7 +159,7 @@ class RadarOdometry:
         self.poses.append(step.T_odom_radar)
         self.stamps_ns.append(step.stamp_ns)
         self.last_step = step
-        return step.T_odom_radar
+        return step
 
     def _fuse_motion_prior(self, T_pred: np.ndarray, T_reg: np.ndarray, cov_odom: np.ndarray
                            ) -> tuple[np.ndarray, np.ndarray]:
@@ -253,7 +254,11 @@ class RadarOdometry:
 
     def register_scan(self, scan: RadarScan, T_base_sensor: np.ndarray | None = None, sensor: int = 0
                       ) -> np.ndarray:
-        """Estimate T_odom_radar (4, 4) at `scan.stamp_ns`.
+        """T_odom_radar (4, 4) at `scan.stamp_ns` (`estimate`'s pose)."""
+        return self.estimate(scan, T_base_sensor, sensor).T_odom_radar
+
+    def estimate(self, scan: RadarScan, T_base_sensor: np.ndarray | None = None, sensor: int = 0) -> OdometryStep:
+        """Register one scan: what happened to it, with its T_odom_radar (4, 4) at `scan.stamp_ns`.
 
         Several radars: `T_base_sensor` is the mount of the radar that took the scan (`sensor`, its key); its
         filters and Doppler velocity work in its frame, the registration in the base frame, and the result is
