@@ -191,9 +191,10 @@ def test_best_effort_input_takes_the_newest_scan_and_counts_the_skipped(tmp_path
         assert odoms, "odom_node never answered the first scan"
         assert ros_probe.spin_until(lambda: counts() is not None and counts()[0] == len(odoms), 5)
         received0, skipped0 = counts()
-        for msg in msgs[1:-1]:  # at 200 Hz: faster than 5000-point scans register against a growing map
+        # back to back: far faster than 5000-point scans register against a growing map, also on a loaded
+        # machine (at 200 Hz, with 5 ms spins between them, a starved publisher once let the node keep up)
+        for msg in msgs[1:-1]:
             pub.publish(msg)
-            ros_probe.spin_until(lambda: False, 0.005)
         ros_probe.spin_until(lambda: False, 3.0)  # the node catches up on what it has
         pub.publish(msgs[-1])  # a last one after a pause: it arrives, and closes the count of the gap before it
         assert ros_probe.spin_until(lambda: odoms and odoms[-1].header.stamp == msgs[-1].header.stamp, 20)
