@@ -12,6 +12,8 @@ from super4dr_core.errors import Super4DRError
 
 
 def _cmd_odometry(args: argparse.Namespace) -> int:
+    # deferred: each subcommand loads only its own stack (torch for train and optimize, rosbags for bags, numba
+    # kernels): `super4dr --help` and a mistyped command answer at once
     from tqdm import tqdm
 
     from super4dr_core.config import from_dict, load_yaml
@@ -52,6 +54,7 @@ def _cmd_odometry(args: argparse.Namespace) -> int:
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
+    # deferred: the subcommand's own stack (see _cmd_odometry)
     from super4dr_core.eval.trajectory import evaluate_odometry
     from super4dr_core.io.trajectory_files import read_trajectory
 
@@ -63,6 +66,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 
 def _cmd_topics(args: argparse.Namespace) -> int:
+    # deferred: the subcommand's own stack (see _cmd_odometry)
     from super4dr_core.io.bags import BagReader
 
     with BagReader(args.bag) as bag:
@@ -73,6 +77,7 @@ def _cmd_topics(args: argparse.Namespace) -> int:
 
 def _config_with(cls, path: str | None, overrides: dict):
     """Config `cls` from a YAML file (or defaults) with the given dotted keys replaced (None: keep)."""
+    # deferred: the subcommand's own stack (see _cmd_odometry)
     from super4dr_core.config import flatten, from_dict, load_yaml, to_dict, unflatten
 
     data = flatten(to_dict(load_yaml(cls, path) if path else cls()))
@@ -81,6 +86,7 @@ def _config_with(cls, path: str | None, overrides: dict):
 
 
 def _sim_config(args: argparse.Namespace):
+    # deferred: the subcommand's own stack (see _cmd_odometry)
     from super4dr_core.sim.config import SimConfig
 
     return _config_with(SimConfig, args.config, {
@@ -92,6 +98,7 @@ def _sim_config(args: argparse.Namespace):
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
+    # deferred: the subcommand's own stack (see _cmd_odometry)
     from super4dr_core.sim.record import record
 
     rec = record(_sim_config(args), args.out, progress=not args.quiet)
@@ -102,6 +109,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
+    # deferred: the subcommand's own stack (see _cmd_odometry)
     import logging
 
     from super4dr_core.odometry.train import TrainConfig, load_sequence, needs_teacher_poses, train
@@ -124,6 +132,7 @@ def load_mapping_input(source: str | Path, *, poses: str = "odometry", every: in
                        progress: bool = False):
     """A recording (rosbag2 folder), a map_optimizer_node spool (spool.json), or an LLFF scene (poses_bounds.npy
     + COLMAP sparse/0)."""
+    # deferred: the subcommand's own stack (see _cmd_odometry)
     from super4dr_core.mapping.inputs import load_llff, load_recording
     from super4dr_core.mapping.spool import KeyframeSpool
 
@@ -136,6 +145,7 @@ def load_mapping_input(source: str | Path, *, poses: str = "odometry", every: in
 
 
 def _cmd_optimize(args: argparse.Namespace) -> int:
+    # deferred: the subcommand's own stack (see _cmd_odometry)
     import logging
 
     from tqdm import tqdm
@@ -178,6 +188,7 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
 
 
 def _cmd_warm_up(args: argparse.Namespace) -> int:
+    # deferred: the subcommand's own stack (see _cmd_odometry)
     from super4dr_core.warmup import KERNEL_SETS, warm_up
 
     def say(message: str) -> None:

@@ -15,6 +15,8 @@ from functools import cache
 from pathlib import Path
 from typing import Any, TypeVar
 
+import yaml
+
 from super4dr_core.errors import ConfigError
 
 C = TypeVar("C")
@@ -155,8 +157,6 @@ def unflatten(flat: dict[str, Any]) -> dict[str, Any]:
 def load_yaml(cls: type[C], path: str | Path, *, section: str | None = None) -> C:
     """Config from a YAML file; `section` selects a top-level key. A ROS params file
     (`node: {ros__parameters: {...}}`) is accepted too, with dotted or nested keys."""
-    import yaml
-
     try:
         data = yaml.safe_load(Path(path).read_text()) or {}
     except (OSError, yaml.YAMLError) as err:
@@ -171,8 +171,6 @@ def load_yaml(cls: type[C], path: str | Path, *, section: str | None = None) -> 
 
 
 def dump_yaml(obj: Any, path: str | Path) -> None:
-    import yaml
-
     Path(path).write_text(yaml.safe_dump(to_dict(obj), sort_keys=False))
 
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+from scipy.spatial.transform import Rotation, Slerp
 
 
 def make_pose(R: np.ndarray | None = None, t: np.ndarray | None = None) -> np.ndarray:
@@ -120,8 +120,6 @@ def weighted_kabsch(src: np.ndarray, dst: np.ndarray, weights: np.ndarray | None
 
 def interpolate_pose(T0: np.ndarray, T1: np.ndarray, alpha: float) -> np.ndarray:
     """Pose between T0 (alpha=0) and T1 (alpha=1): linear translation, slerp rotation."""
-    from scipy.spatial.transform import Slerp
-
     rots = Rotation.from_matrix(np.stack([T0[:3, :3], T1[:3, :3]]))
     R = Slerp([0.0, 1.0], rots)([alpha]).as_matrix()[0]
     return make_pose(R, (1 - alpha) * T0[:3, 3] + alpha * T1[:3, 3])

@@ -3,15 +3,18 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from msg_adapters.fields import FieldConfig
-from super4dr_core.config import bounded
+from super4dr_core.config import bounded, dump_yaml
 from super4dr_core.errors import ConfigError
 from super4dr_core.frames import ExtrinsicsConfig, FramesConfig
 from super4dr_core.geometry import adjoint, invert, transform_points
+from super4dr_core.io.ply import write_points_ply
+from super4dr_core.io.trajectory_files import write_kitti, write_tum
 from super4dr_core.odometry.config import OdometryConfig
 from super4dr_core.odometry.estimator import OdometryStep, RadarOdometry, Status
 from super4dr_core.types import RadarScan, Trajectory
@@ -194,12 +197,6 @@ class OdometryPipeline:
     def save(self, out_dir) -> dict[str, str]:
         """Write trajectory.tum, trajectory_kitti.txt, map.ply and the effective config.yaml into out_dir; returns
         the paths."""
-        from pathlib import Path
-
-        from super4dr_core.config import dump_yaml
-        from super4dr_core.io.ply import write_points_ply
-        from super4dr_core.io.trajectory_files import write_kitti, write_tum
-
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         traj = self.trajectory()

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 
-
 _OFFSET = 1 << 20  # voxel indices are packed into one int64 key, 21 bits per axis: +-2^20 voxels from the origin
 
 

@@ -11,6 +11,7 @@ layouts) used at run time are compiled.
 
 from __future__ import annotations
 
+import importlib
 import tempfile
 import time
 from collections.abc import Callable, Iterable
@@ -22,6 +23,7 @@ __all__ = ["KERNEL_SETS", "kernels_cached", "warm_up"]
 
 
 def _odometry() -> None:
+    # deferred: loading the kernels (compiling them on a first start) is what a warm-up does, set by set
     from super4dr_core.odometry import _kernels
     from super4dr_core.odometry.nn_grid import build_grid, query_grid
 
@@ -36,6 +38,7 @@ def _odometry() -> None:
 
 
 def _render() -> None:
+    # deferred: torch and the render kernels, only when this set is warmed up
     import torch
 
     from super4dr_core.mapping.render import Camera, render
@@ -53,6 +56,7 @@ def _render() -> None:
 
 
 def _simulator() -> None:
+    # deferred: the simulator's kernels, only when this set is warmed up
     from super4dr_core.sim.config import CameraConfig, SimConfig
     from super4dr_core.sim.record import record
 
@@ -71,9 +75,7 @@ KERNEL_SETS: dict[str, tuple[tuple[str, ...], Callable[[], None]]] = {
 def kernels_cached(name: str) -> bool:
     """Whether every kernel of the set `name` has a compiled entry in numba's cache that matches its source
     (False when a kernel has never been compiled, or its source changed since)."""
-    import importlib
-
-    from numba.core.registry import CPUDispatcher
+    from numba.core.registry import CPUDispatcher  # deferred: numba, and the kernel modules by name below
 
     for module_name in KERNEL_SETS[name][0]:
         module = importlib.import_module(module_name)

@@ -20,7 +20,9 @@ import shutil
 import subprocess
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -71,7 +73,25 @@ def _wait_optimized(probe, maps: list, status: list, timeout_s: float) -> dict[s
     return last
 
 
-def main(argv: list[str] | None = None) -> int:
+@dataclass
+class _Demo:
+    """One demo run: the recording, what came back from the nodes, the timings."""
+
+    out: Path
+    bag: Path
+    what: str  # the recording, in words
+    gt: Any  # Trajectory
+    n_scans: int
+    camera: list[str]  # the recording's camera topics
+    mapping: bool
+    rate: float
+    timings: dict[str, float] = field(default_factory=dict)
+    odoms: list = field(default_factory=list)
+    dense: np.ndarray | None = None  # the optimized map's points
+    last_status: dict[str, str] = field(default_factory=dict)
+
+
+def _parse(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", type=Path, default=Path("out/demo"))
     ap.add_argument("--bag", type=Path, default=None, help="recording to replay instead of the default")
@@ -81,44 +101,65 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-keyframes", type=int, default=60, help="keyframes given to the optimization")
     ap.add_argument("--max-gaussians", type=int, default=120_000)
     ap.add_argument("--no-mapping", action="store_true", help="odometry only")
-    args = ap.parse_args(argv)
+    return ap.parse_args(argv)
 
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parse(argv)
     from super4dr_ros.loopback import apply_loopback_env
 
     apply_loopback_env(int(os.environ.get("ROS_DOMAIN_ID", "77")))
-    from diagnostic_msgs.msg import DiagnosticArray
-    from nav_msgs.msg import Odometry
-    from sensor_msgs.msg import PointCloud2
-
-    from msg_adapters.builders import odometry_to_pose
-    from msg_adapters.pointcloud import read_points
-    from super4dr_core.eval.trajectory import evaluate_odometry
-    from super4dr_core.io.bags import BagReader
-    from super4dr_core.types import Trajectory
     from super4dr_ros.probe import RosProbe
 
     t0 = time.monotonic()
-    timings: dict[str, float] = {}
+    demo = _recording(args)
+    print(f"demo: replaying {demo.what} through odom_node{' and map_optimizer_node' if demo.mapping else ''} at "
+          f"{args.rate}x", flush=True)
+    odom, mapper = _start(demo, args)
+    probe = RosProbe("super4dr_demo")
+    try:
+        _replay(demo, probe, odom, mapper)
+        if demo.mapping:
+            _collect_map(demo, probe)
+    finally:
+        probe.close()
+        stop(odom)
+        stop(mapper)
+    demo.timings["total"] = time.monotonic() - t0
+    _report(demo)
+    return 0 if len(demo.odoms) == demo.n_scans and (not demo.mapping or demo.dense is not None) else 1
+
+
+def _recording(args: argparse.Namespace) -> _Demo:
+    """The recording (simulated and cached, or --bag) and what it holds."""
+    from super4dr_core.io.bags import BagReader
+    from super4dr_core.types import Trajectory
+
+    t0 = time.monotonic()
     out = args.out.resolve()
     out.mkdir(parents=True, exist_ok=True)
     bag, what = _pick_recording(out, args.bag, args.seconds)
-    timings["recording (simulate or reuse)"] = time.monotonic() - t0
     with BagReader(bag) as reader:
         n_scans = reader.count("/radar/points")
         gt = Trajectory(*reader.odometry("/ground_truth/odom"))
         names = {t.name for t in reader.topics()}
     camera = [t for t in ("/camera/image_raw", "/camera/image_raw/compressed", "/camera/camera_info") if t in names]
     mapping = not args.no_mapping and "/camera/camera_info" in camera and len(camera) >= 2
-    print(f"demo: replaying {what} through odom_node{' and map_optimizer_node' if mapping else ''} at "
-          f"{args.rate}x", flush=True)
+    demo = _Demo(out=out, bag=bag, what=what, gt=gt, n_scans=n_scans, camera=camera, mapping=mapping, rate=args.rate)
+    demo.timings["recording (simulate or reuse)"] = time.monotonic() - t0
+    return demo
 
+
+def _start(demo: _Demo, args: argparse.Namespace) -> tuple[Any, Any]:
+    """Both nodes (the map optimizer only with camera topics), the recording's extrinsics as their params file."""
+    out, bag = demo.out, demo.bag
     bindir = Path(sys.prefix) / "bin"
     extrinsics = bag / "extrinsics.yaml" if bag.is_dir() else None
     params = ["--params-file", str(extrinsics)] if extrinsics is not None and extrinsics.exists() else []
     odom = start([str(bindir / "odom_node"), "--ros-args", *params, "-p", f"output.dir:={out}",
                   "-p", "input.qos:=reliable"], out / "odom_node.log")  # reliable: lossless replay
     mapper = None
-    if mapping:
+    if demo.mapping:
         spool = out / "spool"
         shutil.rmtree(spool, ignore_errors=True)  # a fresh run (a restarted node would resume it)
         shutil.rmtree(out / "maps", ignore_errors=True)
@@ -127,73 +168,89 @@ def main(argv: list[str] | None = None) -> int:
                         "-p", f"optimizer.iterations:={args.iterations}",
                         "-p", f"optimizer.max_gaussians:={args.max_gaussians}",
                         "-p", f"max_keyframes:={args.max_keyframes}"], out / "map_optimizer_node.log")
-    probe = RosProbe("super4dr_demo")
-    last: dict[str, str] = {}
-    dense = None
-    try:
-        odoms = probe.record(Odometry, "/odom")
-        maps = probe.record(PointCloud2, f"{MAP_NODE}/optimized_map", latched=True)
-        status = probe.record(DiagnosticArray, f"{MAP_NODE}/status")
-        # each node says when it is ready (a first start after an install may compile kernels: a long bound)
-        wait_ready(odom, out / "odom_node.log", "odom_node", NODE_READY_TIMEOUT_S)
-        if mapper is not None:
-            wait_ready(mapper, out / "map_optimizer_node.log", "map_optimizer_node", NODE_READY_TIMEOUT_S)
-        if not probe.spin_until(lambda: probe.node.count_publishers("/odom") > 0, 30):
-            raise NodeNotReady(f"odom_node is ready but /odom was not discovered in 30 s; its last log lines:\n"
-                               f"{log_tail(out / 'odom_node.log')}")
-        t = time.monotonic()
-        # with both nodes on the radar topic, the replay starts once it has matched the two
-        replay = subprocess.Popen([str(bindir / "super4dr"), "replay", str(bag), "--rate", str(args.rate),
-                                   "--subscribers", "2" if mapping else "1",
-                                   "--topics", "/radar/points", *(camera if mapping else [])],
-                                  start_new_session=True)
-        probe.spin_until(lambda: len(odoms) >= n_scans, n_scans * 0.1 / args.rate + 60)
-        replay.wait(60)
-        timings["replay + online odometry"] = time.monotonic() - t
-        saved = probe.trigger("/super4dr_odometry/save_map")
-        print(f"demo: {saved.message}")
-        if mapping:
-            probe.spin_until(lambda: False, 1.0)  # the last scans and images reach the spool
-            t = time.monotonic()
-            started = probe.trigger(f"{MAP_NODE}/optimize")
-            print(f"demo: {MAP_NODE}/optimize -> {started.message}", flush=True)
-            if not started.success:
-                raise RuntimeError(f"the map optimization did not start: {started.message}")
-            status.clear()
-            last = _wait_optimized(probe, maps, status, 1200.0)
-            timings["map optimization (service call to map)"] = time.monotonic() - t
-            if maps:
-                pts = read_points(maps[0])
-                dense = np.stack([pts["x"], pts["y"], pts["z"]], 1).astype(np.float64)
-                print(f"demo: {MAP_NODE}/optimized_map: {len(dense)} points", flush=True)
-            else:
-                print(f"demo: no optimized map ({last.get('state', 'no status')}: {last.get('message', '')}); "
-                      f"see {out / 'map_optimizer_node.log'}", flush=True)
-    finally:
-        probe.close()
-        stop(odom)
-        stop(mapper)
-    stamps, poses = zip(*(odometry_to_pose(m) for m in odoms)) if odoms else ((), ())
-    est = Trajectory(list(stamps), list(poses))
-    metrics = evaluate_odometry(gt, est).as_dict()
-    metrics.update({"recording": str(bag), "scans": n_scans, "odometry_received": len(odoms)})
-    report_maps, map_metrics, reference, job_dir, job_metrics = _maps(out, bag, dense, mapping, _T_odom_world(gt, est))
-    if map_metrics:
-        metrics["maps"] = map_metrics
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
-    timings["total"] = time.monotonic() - t0
-    from super4dr_core.eval.report import write_report
+    return odom, mapper
 
-    report = write_report(out, recording=what, gt=gt, est=est, odometry=metrics, maps=report_maps,
-                          map_metrics=map_metrics, reference=reference, job_dir=job_dir, job_metrics=job_metrics,
-                          timings=timings)
+
+def _replay(demo: _Demo, probe: Any, odom: Any, mapper: Any) -> None:
+    """Once the nodes say they are ready: the recording replayed into them, every odometry message recorded, and
+    odom_node's map saved."""
+    from nav_msgs.msg import Odometry
+
+    out = demo.out
+    demo.odoms = probe.record(Odometry, "/odom")
+    # each node says when it is ready (a first start after an install may compile kernels: a long bound)
+    wait_ready(odom, out / "odom_node.log", "odom_node", NODE_READY_TIMEOUT_S)
+    if mapper is not None:
+        wait_ready(mapper, out / "map_optimizer_node.log", "map_optimizer_node", NODE_READY_TIMEOUT_S)
+    # matched, not only discovered: what odom_node publishes before the match would be lost (volatile)
+    if not probe.spin_until(lambda: probe.matched("/odom") > 0, 30):
+        raise NodeNotReady(f"odom_node is ready but /odom did not connect in 30 s; its last log lines:\n"
+                           f"{log_tail(out / 'odom_node.log')}")
+    t = time.monotonic()
+    # with both nodes on the radar topic, the replay starts once it has matched the two
+    replay = subprocess.Popen([str(Path(sys.prefix) / "bin" / "super4dr"), "replay", str(demo.bag),
+                               "--rate", str(demo.rate), "--subscribers", "2" if demo.mapping else "1",
+                               "--topics", "/radar/points", *(demo.camera if demo.mapping else [])],
+                              start_new_session=True)
+    probe.spin_until(lambda: len(demo.odoms) >= demo.n_scans, demo.n_scans * 0.1 / demo.rate + 60)
+    replay.wait(60)
+    demo.timings["replay + online odometry"] = time.monotonic() - t
+    saved = probe.trigger("/super4dr_odometry/save_map")
+    print(f"demo: {saved.message}")
+
+
+def _collect_map(demo: _Demo, probe: Any) -> None:
+    """The map optimizer's service called, its progress followed, the optimized map received."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import PointCloud2
+
+    from msg_adapters.pointcloud import read_points
+
+    maps = probe.record(PointCloud2, f"{MAP_NODE}/optimized_map", latched=True)
+    status = probe.record(DiagnosticArray, f"{MAP_NODE}/status")
+    probe.spin_until(lambda: False, 1.0)  # the last scans and images reach the spool
+    t = time.monotonic()
+    started = probe.trigger(f"{MAP_NODE}/optimize")
+    print(f"demo: {MAP_NODE}/optimize -> {started.message}", flush=True)
+    if not started.success:
+        raise RuntimeError(f"the map optimization did not start: {started.message}")
+    status.clear()
+    demo.last_status = _wait_optimized(probe, maps, status, 1200.0)
+    demo.timings["map optimization (service call to map)"] = time.monotonic() - t
+    if maps:
+        pts = read_points(maps[0])
+        demo.dense = np.stack([pts["x"], pts["y"], pts["z"]], 1).astype(np.float64)
+        print(f"demo: {MAP_NODE}/optimized_map: {len(demo.dense)} points", flush=True)
+    else:
+        last = demo.last_status
+        print(f"demo: no optimized map ({last.get('state', 'no status')}: {last.get('message', '')}); "
+              f"see {demo.out / 'map_optimizer_node.log'}", flush=True)
+
+
+def _report(demo: _Demo) -> None:
+    """metrics.json and report.md: the odometry against the ground truth, the maps against the reference."""
+    from msg_adapters.builders import odometry_to_pose
+    from super4dr_core.eval.report import write_report
+    from super4dr_core.eval.trajectory import evaluate_odometry
+    from super4dr_core.types import Trajectory
+
+    out = demo.out
+    stamps, poses = zip(*(odometry_to_pose(m) for m in demo.odoms)) if demo.odoms else ((), ())
+    est = Trajectory(list(stamps), list(poses))
+    metrics = evaluate_odometry(demo.gt, est).as_dict()
+    metrics.update({"recording": str(demo.bag), "scans": demo.n_scans, "odometry_received": len(demo.odoms)})
+    maps = _maps(out, demo.bag, demo.dense, demo.mapping, _T_odom_world(demo.gt, est))
+    if maps.metrics:
+        metrics["maps"] = maps.metrics
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    report = write_report(out, recording=demo.what, gt=demo.gt, est=est, odometry=metrics, maps=maps.maps,
+                          map_metrics=maps.metrics, reference=maps.reference, job_dir=maps.job_dir,
+                          job_metrics=maps.job_metrics, timings=demo.timings)
     print(json.dumps({k: v for k, v in metrics.items() if k != "maps"}, indent=2))
-    for name, m in map_metrics.items():
+    for name, m in maps.metrics.items():
         print(f"demo: {name}: F-score {m['fscore']:.3f}, Chamfer {m['chamfer_m']:.3f} m, {m['points']} points")
     print(f"demo: wrote {report} (figures beside it), trajectory.tum, trajectory_kitti.txt, map.ply, config.yaml, "
-          f"metrics.json in {out}; {timings['total'] / 60:.1f} min")
-    ok = len(odoms) == n_scans and (not mapping or dense is not None)
-    return 0 if ok else 1
+          f"metrics.json in {out}; {demo.timings['total'] / 60:.1f} min")
 
 
 def _T_odom_world(gt, est) -> np.ndarray:
@@ -208,7 +265,16 @@ def _T_odom_world(gt, est) -> np.ndarray:
     return invert(weighted_kabsch(e[:, :3, 3], g[:, :3, 3]))
 
 
-def _maps(out: Path, bag: Path, dense: np.ndarray | None, mapping: bool, T_odom_world: np.ndarray):
+@dataclass
+class _ReportMaps:
+    maps: dict  # name -> (points, colours or None)
+    metrics: dict  # name -> map metrics against the reference, in the views
+    reference: np.ndarray | None  # in the odometry frame, cropped to the views
+    job_dir: Path | None  # the map job's output folder
+    job_metrics: dict | None
+
+
+def _maps(out: Path, bag: Path, dense: np.ndarray | None, mapping: bool, T_odom_world: np.ndarray) -> _ReportMaps:
     """The maps of the report and their metrics against the recording's reference (when it has one), in the
     odometry frame (the reference moved there by the trajectory alignment)."""
     from super4dr_core.eval.maps import crop_to_views, evaluate_maps_in_views
@@ -237,7 +303,7 @@ def _maps(out: Path, bag: Path, dense: np.ndarray | None, mapping: bool, T_odom_
         metrics = {k: v.as_dict() for k, v in evaluate_maps_in_views({k: p for k, (p, _) in maps.items()},
                                                                       reference, cams).items()}
         reference = crop_to_views(reference, cams)
-    return maps, metrics, reference, job_dir, job_metrics
+    return _ReportMaps(maps=maps, metrics=metrics, reference=reference, job_dir=job_dir, job_metrics=job_metrics)
 
 
 if __name__ == "__main__":

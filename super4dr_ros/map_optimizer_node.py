@@ -68,6 +68,7 @@ class MapOptimizerNode(Node):
         self.gatherer = KeyframeGatherer(self.spool, c.keyframes, c.extrinsics.T_base_radar(),
                                          c.extrinsics.T_radar_camera())
         self.intrinsics = None
+        self._pending_image: tuple[int, np.ndarray] | None = None  # an image before the first camera_info
         self.job: MapJob | None = None
         self._published_job: str | None = None
         self._jobs_started = self._existing_jobs()
@@ -111,6 +112,9 @@ class MapOptimizerNode(Node):
             self.intrinsics = camera_info_to_intrinsics(msg)
             self.get_logger().info(f"camera {self.intrinsics.width}x{self.intrinsics.height}, "
                                    f"fx {self.intrinsics.fx:.1f}")
+            if self._pending_image is not None:  # the image that came just before it
+                self._add_image(*self._pending_image)
+                self._pending_image = None
 
     def on_image(self, msg: Image) -> None:
         self._add_image(stamp_to_ns(msg.header.stamp), image_to_rgb(msg))
@@ -120,8 +124,9 @@ class MapOptimizerNode(Node):
 
     def _add_image(self, stamp_ns: int, image: np.ndarray) -> None:
         self._last_input = time.monotonic()
-        if self.intrinsics is None:
-            return  # no intrinsics yet: the image cannot be posed
+        if self.intrinsics is None:  # the image cannot be posed yet: the last one waits for camera_info
+            self._pending_image = (stamp_ns, image)
+            return
         i = self.intrinsics
         if image.shape[:2] != (i.height, i.width):
             self.get_logger().error(f"image {image.shape[1]}x{image.shape[0]} does not match camera_info "

@@ -112,6 +112,19 @@ def test_replay_optimize_and_publish_a_map_better_than_the_radar_map(recording, 
     f_opt = evaluate_map(dense, ref).fscore
     assert f_opt > f_raw, (f_opt, f_raw)
 
+    # one posing path: the offline loader (same pipeline, same gatherer, the node's keyframe spacing) picks the
+    # same images and poses them as the nodes did
+    from super4dr_core.config import from_dict
+    from super4dr_core.mapping.config import GatherConfig
+    from super4dr_core.mapping.inputs import load_recording
+
+    online = spool.keyframes()
+    offline = load_recording(recording, keyframes=from_dict(GatherConfig, {"min_distance_m": 1.0})).keyframes
+    assert len(online) > 5 and [k.stamp_ns for k in offline] == [k.stamp_ns for k in online]
+    for a, b in zip(offline, online, strict=True):
+        np.testing.assert_allclose(a.camera.T_world_camera, b.camera.T_world_camera, atol=1e-6)
+        np.testing.assert_array_equal(a.image, b.image)
+
 
 def test_killed_during_gathering_restarts_without_losing_keyframes(recording, tmp_path, ros_probe):
     # ground-truth odometry stands in for odom_node here (remapped), so only the optimizer node is restarted

@@ -174,3 +174,25 @@ def test_package_xml_declares_the_launch_dependencies():
     xml = (ROOT / "package.xml").read_text()
     for dep in ("launch", "launch_ros", "tf2_ros"):
         assert f"<exec_depend>{dep}</exec_depend>" in xml
+
+
+def test_function_level_imports_in_the_core_say_what_they_defer():
+    """An import inside a function only defers a heavy or optional dependency (torch, OpenCV, rosbags, numba
+    kernels, a subcommand's whole stack...), and says which: a `# deferred: ...` comment on its line or above it in
+    the function. Anything else is imported at the top, where the import graph is visible."""
+    import ast
+
+    missing = []
+    for path in (ROOT / "super4dr_core").rglob("*.py"):
+        lines = path.read_text().splitlines()
+        for fn in ast.walk(ast.parse("\n".join(lines))):
+            if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            for node in ast.walk(fn):
+                if not isinstance(node, (ast.Import, ast.ImportFrom)):
+                    continue
+                # on its line, or a comment line above it in the function
+                said = any("# deferred:" in line for line in lines[fn.lineno - 1:node.lineno])
+                if not said:
+                    missing.append(f"{path.relative_to(ROOT)}:{node.lineno}")
+    assert not missing, f"function-level imports without a '# deferred: ...' reason: {sorted(set(missing))}"

@@ -3,9 +3,8 @@ this machine and nothing is downloaded."""
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -23,7 +22,7 @@ def psnr(rendered: np.ndarray, target: np.ndarray) -> float:
 
 def ssim(rendered: np.ndarray, target: np.ndarray) -> float:
     """Mean SSIM of (H, W, C) images in [0, 1]."""
-    import torch
+    import torch  # deferred: torch
 
     a = torch.as_tensor(np.asarray(rendered, np.float32))
     b = torch.as_tensor(np.asarray(target, np.float32))
@@ -33,7 +32,7 @@ def ssim(rendered: np.ndarray, target: np.ndarray) -> float:
 
 
 def _window(size: int, sigma: float, channels: int, like: torch.Tensor) -> torch.Tensor:
-    import torch
+    import torch  # deferred: torch
 
     x = torch.arange(size, dtype=like.dtype, device=like.device) - (size - 1) / 2
     g = torch.exp(-(x ** 2) / (2 * sigma ** 2))
@@ -44,7 +43,7 @@ def _window(size: int, sigma: float, channels: int, like: torch.Tensor) -> torch
 def ssim_torch(a: torch.Tensor, b: torch.Tensor, *, window: int = 11, sigma: float = 1.5) -> torch.Tensor:
     """Mean SSIM of two (H, W, C) image tensors in [0, 1] (gaussian window 11, sigma 1.5, as 3DGS);
     differentiable: the optimizer's photometric loss uses it."""
-    import torch.nn.functional as F  # torch: deferred, the image metrics on numpy do not need it
+    import torch.nn.functional as F  # deferred: torch (the metrics on numpy images do not need it)
 
     x = a.permute(2, 0, 1)[None]
     y = b.permute(2, 0, 1)[None]

@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from super4dr_core.errors import EvaluationError
 
@@ -28,8 +29,6 @@ class MapMetrics:
 
 
 def evaluate_map(estimate: np.ndarray, reference: np.ndarray, *, threshold_m: float = 0.3) -> MapMetrics:
-    from scipy.spatial import cKDTree
-
     est = np.asarray(estimate, np.float64).reshape(-1, 3)
     ref = np.asarray(reference, np.float64).reshape(-1, 3)
     if len(est) == 0 or len(ref) == 0:

@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from super4dr_core.eval.trajectory import associate
 from super4dr_core.geometry import invert
 from super4dr_core.types import Trajectory
 
@@ -16,18 +17,16 @@ __all__ = ["drift_vs_distance", "plot_maps", "plot_trajectory", "write_report"]
 
 
 def _plt():
-    import matplotlib
+    import matplotlib  # deferred: matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # deferred: matplotlib
 
     return plt
 
 
 def drift_vs_distance(gt: Trajectory, est: Trajectory) -> tuple[np.ndarray, np.ndarray]:
     """(distance travelled along the ground truth (K,), position error (K,)) with both starting at the same pose."""
-    from super4dr_core.eval.trajectory import associate
-
     g, e = associate(gt, est)
     e = (g[0] @ invert(e[0])) @ e
     dist = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(g[:, :3, 3], axis=0), axis=1))])
@@ -84,7 +83,7 @@ def plot_maps(maps: dict[str, tuple[np.ndarray, np.ndarray | None]], reference: 
     fig.savefig(top_path, dpi=110)
     plt.close(fig)
 
-    from super4dr_core.camera import Camera
+    from super4dr_core.camera import Camera  # deferred: torch
 
     # an orbit view of the first map's centre from behind the start, 30 deg above, the map's extent away
     first = next(iter(maps.values()))[0]

@@ -81,8 +81,8 @@ def associate(gt: Trajectory, est: Trajectory, *, max_diff_s: float = 0.02) -> t
 
 def ate_rmse(gt: np.ndarray, est: np.ndarray) -> float:
     """Absolute trajectory error (translation RMSE, m) after SE(3) Umeyama alignment, computed with evo."""
-    from evo.core import metrics
-    from evo.core.trajectory import PosePath3D
+    from evo.core import metrics  # deferred: evo
+    from evo.core.trajectory import PosePath3D  # deferred: evo
 
     ref = PosePath3D(poses_se3=list(gt))
     traj = PosePath3D(poses_se3=list(est))

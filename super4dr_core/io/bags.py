@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Literal
 
+from msg_adapters.builders import odometry_to_pose
 from msg_adapters.header import stamp_to_ns
+from msg_adapters.pointcloud import pointcloud2_to_scan, pointcloud_to_scan
 from super4dr_core.errors import BagError
 from super4dr_core.types import ImuSamples
 
@@ -37,10 +40,10 @@ class BagMessage:
 
 
 def _rosbags_errors() -> tuple[type[BaseException], ...]:
-    from rosbags.highlevel import AnyReaderError
-    from rosbags.rosbag1 import ReaderError as Reader1Error
-    from rosbags.rosbag2 import ReaderError as Reader2Error
-    from rosbags.serde import SerdeError
+    from rosbags.highlevel import AnyReaderError  # deferred: rosbags
+    from rosbags.rosbag1 import ReaderError as Reader1Error  # deferred: rosbags
+    from rosbags.rosbag2 import ReaderError as Reader2Error  # deferred: rosbags
+    from rosbags.serde import SerdeError  # deferred: rosbags
 
     return AnyReaderError, Reader1Error, Reader2Error, SerdeError, KeyError, ValueError, EOFError, OSError
 
@@ -64,8 +67,8 @@ class BagReader:
         self._reader: Any = None
 
     def __enter__(self) -> BagReader:
-        from rosbags.highlevel import AnyReader
-        from rosbags.typesys import Stores, get_typestore
+        from rosbags.highlevel import AnyReader  # deferred: rosbags
+        from rosbags.typesys import Stores, get_typestore  # deferred: rosbags
 
         try:
             self._reader = AnyReader([self.path], default_typestore=get_typestore(Stores.ROS2_JAZZY))
@@ -134,10 +137,6 @@ class BagReader:
     def radar_scans_of(self, topics: list[str], fields: Any = None) -> Iterator[tuple[int, Any]]:
         """(index into `topics`, RadarScan) of several radar topics, in log-time order (several radars). A cloud
         without a header stamp (0, e.g. TI's ti_mmwave_rospkg driver) is stamped with its log (receive) time."""
-        from dataclasses import replace
-
-        from msg_adapters.pointcloud import pointcloud2_to_scan, pointcloud_to_scan
-
         decode = {t: pointcloud2_to_scan if self.topic_type(t, expected=RADAR_TYPES) == POINTCLOUD2
                   else pointcloud_to_scan for t in topics}
         index = {t: i for i, t in enumerate(topics)}
@@ -147,8 +146,6 @@ class BagReader:
 
     def odometry(self, topic: str) -> tuple[list[int], list[Any]]:
         """Stamps (ns) and 4x4 poses of an Odometry topic (e.g. ground truth)."""
-        from msg_adapters.builders import odometry_to_pose
-
         self.topic_type(topic, expected=(ODOMETRY,))
         stamps, poses = [], []
         for m in self.messages([topic]):
@@ -179,8 +176,6 @@ def ros1_to_ros2(msg: Any, typestore2: Any) -> Any:
 
     Fields the ROS 2 type lacks (Header.seq) are dropped; nested messages and lists of them are converted too.
     """
-    import dataclasses
-
     cls = typestore2.types[msg.__msgtype__]
     values = {}
     for f in dataclasses.fields(cls):
@@ -202,7 +197,7 @@ class BagWriter:
     """
 
     def __init__(self, path: str | Path, *, storage: Literal["mcap", "sqlite3", "ros1"] = "mcap") -> None:
-        from rosbags.typesys import Stores, get_typestore
+        from rosbags.typesys import Stores, get_typestore  # deferred: rosbags
 
         self.path = Path(path)
         self.storage = storage
@@ -214,11 +209,12 @@ class BagWriter:
 
     def __enter__(self) -> BagWriter:
         if self.storage == "ros1":
-            from rosbags.rosbag1 import Writer as Writer1
+            from rosbags.rosbag1 import Writer as Writer1  # deferred: rosbags
 
             self._writer = Writer1(self.path)
         else:
-            from rosbags.rosbag2 import StoragePlugin, Writer as Writer2
+            from rosbags.rosbag2 import StoragePlugin  # deferred: rosbags
+            from rosbags.rosbag2 import Writer as Writer2
 
             plugin = StoragePlugin.MCAP if self.storage == "mcap" else StoragePlugin.SQLITE3
             self._writer = Writer2(self.path, version=9, storage_plugin=plugin)

@@ -5,12 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from plyfile import PlyData, PlyElement
 
 
 def write_points_ply(path: str | Path, points: np.ndarray, *, binary: bool = True) -> None:
     """Write (N, 3) points as a PLY vertex list (float32 x, y, z)."""
-    from plyfile import PlyData, PlyElement
-
     pts = np.asarray(points, dtype=np.float32).reshape(-1, 3)
     vertex = np.empty(len(pts), dtype=[("x", "f4"), ("y", "f4"), ("z", "f4")])
     vertex["x"], vertex["y"], vertex["z"] = pts[:, 0], pts[:, 1], pts[:, 2]
@@ -18,16 +17,12 @@ def write_points_ply(path: str | Path, points: np.ndarray, *, binary: bool = Tru
 
 
 def read_points_ply(path: str | Path) -> np.ndarray:
-    from plyfile import PlyData
-
     v = PlyData.read(str(path))["vertex"]
     return np.stack([v["x"], v["y"], v["z"]], axis=1).astype(np.float64)
 
 
 def write_points_colors_ply(path: str | Path, points: np.ndarray, colors: np.ndarray) -> None:
     """(N, 3) points with colours in [0, 1] ((N, 3) or (N, 1)) as a binary PLY with uchar red/green/blue."""
-    from plyfile import PlyData, PlyElement
-
     pts = np.asarray(points, np.float32).reshape(-1, 3)
     c = np.asarray(colors, np.float64).reshape(len(pts), -1)
     if c.shape[1] == 1:
@@ -42,8 +37,13 @@ def write_points_colors_ply(path: str | Path, points: np.ndarray, colors: np.nda
 
 def read_points_colors_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """(N, 3) points and (N, 3) colours in [0, 1] of a PLY written by `write_points_colors_ply`."""
-    from plyfile import PlyData
-
     v = PlyData.read(str(path))["vertex"]
     pts = np.stack([v["x"], v["y"], v["z"]], axis=1).astype(np.float64)
     return pts, np.stack([v["red"], v["green"], v["blue"]], axis=1).astype(np.float64) / 255.0
+
+
+def read_reference_map(folder: str | Path) -> np.ndarray | None:
+    """The reference map (`reference_map.ply`: a survey LiDAR's, the simulator's) of a recording or spool folder;
+    None when it has none."""
+    path = Path(folder) / "reference_map.ply"
+    return read_points_ply(path) if path.exists() else None

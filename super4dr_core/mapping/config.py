@@ -16,7 +16,7 @@ class GatherConfig:
 
     min_distance_m: float = bounded(1.0, 0.0)  # keyframe spacing: moved this far,
     min_angle_deg: float = bounded(10.0, 0.0)  # or turned this much,
-    max_interval_s: float = bounded(2.0, 0.0)  # or this long since the last keyframe (0 disables a criterion)
+    max_interval_s: float = bounded(2.0, 0.0)  # or this long since the last (0: criterion off; all 0: every image)
     max_pose_gap_s: float = 0.5  # scans and images between odometry poses further apart are dropped
     min_range_m: float = 1.0  # radar points kept for the map
     max_range_m: float = bounded(80.0, 0.0)  # radar points further away are not kept for the map

@@ -5,14 +5,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from plyfile import PlyData, PlyElement
 
 
 def write_gaussians_ply(path: str | Path, params: dict[str, np.ndarray], mask: np.ndarray | None = None) -> None:
     """Gaussians in the 3DGS PLY layout that splat viewers read: x y z, nx ny nz, f_dc_0..2, f_rest_*
     (channel-major), opacity (logit), scale_0..2 (log), rot_0..3 (w x y z). One-channel (thermal) colours are
     written to all three channels."""
-    from plyfile import PlyData, PlyElement
-
     sel = slice(None) if mask is None else np.asarray(mask, bool)
     means = np.asarray(params["means"])[sel]
     sh0 = np.asarray(params["sh0"])[sel]  # (N, 1, C)
@@ -34,8 +33,6 @@ def write_gaussians_ply(path: str | Path, params: dict[str, np.ndarray], mask: n
 
 def read_gaussians_ply(path: str | Path) -> dict[str, np.ndarray]:
     """The inverse of write_gaussians_ply (three colour channels)."""
-    from plyfile import PlyData
-
     v = PlyData.read(str(path))["vertex"]
     names = v.data.dtype.names
     col = lambda *ns: np.stack([np.asarray(v[n], np.float32) for n in ns], 1)
@@ -49,7 +46,7 @@ def read_gaussians_ply(path: str | Path) -> dict[str, np.ndarray]:
 
 def write_png(path: str | Path, image: np.ndarray) -> None:
     """An (H, W, C) image in [0, 1] (C = 1 or 3) as PNG."""
-    import cv2
+    import cv2  # deferred: OpenCV
 
     img = np.clip(np.round(np.asarray(image, np.float64) * 255), 0, 255).astype(np.uint8)
     if img.ndim == 3 and img.shape[2] == 3:

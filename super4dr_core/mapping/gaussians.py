@@ -6,12 +6,14 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
 from super4dr_core.errors import Super4DRError
 from super4dr_core.mapping.render import Camera, RenderOutput, render
 from super4dr_core.mapping.render.sh import eval_sh, num_coeffs, rgb_to_sh0
+from super4dr_core.types import Trajectory
 
-__all__ = ["Gaussians", "Keyframe", "colors_from_keyframes", "init_gaussians", "neighbour_scales"]
+__all__ = ["Gaussians", "Keyframe", "MappingInput", "colors_from_keyframes", "init_gaussians", "neighbour_scales"]
 
 PARAM_NAMES = ("means", "scales", "quats", "opacities", "sh0", "shN")
 
@@ -38,13 +40,26 @@ class Keyframe:
 
     def resized(self, width: int) -> Keyframe:
         """The keyframe downscaled to `width` pixels (area interpolation)."""
-        import cv2
+        import cv2  # deferred: OpenCV
 
         if width >= self.camera.width:
             return self
         cam = self.camera.scaled(width / self.camera.width)
         img = cv2.resize(self.image, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
         return Keyframe(img.reshape(cam.height, cam.width, -1), cam, self.stamp_ns, self.name)
+
+
+@dataclass(kw_only=True)
+class MappingInput:
+    """What the map optimizer takes: the sparse map, the posed keyframes and, for metrics, a reference."""
+
+    points: np.ndarray  # (N, 3) the sparse (radar) map, world frame
+    keyframes: list[Keyframe]
+    reference: np.ndarray | None = None  # (M, 3) a reference map for metrics, when the recording has one
+    trajectory: Trajectory | None = None
+    fscore_threshold_m: float = 0.3
+    source: str = ""
+    eval_depth_m: float = 40.0  # map metrics compare maps inside the views up to this depth (scene units)
 
 
 class Gaussians:
@@ -94,8 +109,6 @@ class Gaussians:
 def neighbour_scales(points: np.ndarray, k: int = 3, min_scale: float = 1e-3, max_scale: float | None = None
                      ) -> np.ndarray:
     """Mean distance of each point to its k nearest neighbours (N,)."""
-    from scipy.spatial import cKDTree
-
     pts = np.asarray(points, np.float64)
     if len(pts) < 2:
         return np.full(len(pts), 0.1)

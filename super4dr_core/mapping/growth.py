@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
 from super4dr_core.mapping.render import Camera
 from super4dr_core.mapping.render.projection import quat_to_rotmat
@@ -128,8 +129,6 @@ def ground_completion(centres: np.ndarray, depth: np.ndarray, image: np.ndarray,
 
     Returns (points (M,3), colours (M,C), plane normal (3,)) or None when either ground plane is not found.
     """
-    from scipy.spatial import cKDTree
-
     rng = rng or np.random.default_rng(0)
     up = np.asarray(up, np.float64)
     cam_h = camera.position @ up
@@ -176,8 +175,6 @@ def resplit(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, idx:
 
     Along each principal axis the offset's spread is also capped by the gaussian's own scale, so a flat gaussian
     re-splits within its surface and none is thrown further than the extent it already covered."""
-    from scipy.spatial import cKDTree
-
     pts = means.detach().cpu().numpy()
     dist, _ = cKDTree(pts).query(pts[idx.numpy()], k=2)
     s_hat = torch.as_tensor(dist[:, 1], dtype=means.dtype)
@@ -198,8 +195,6 @@ def interpolate(means: np.ndarray, colors: np.ndarray, *, k: int = 4, d_max: flo
     Returns (centres (M,3), colours (M,C), scales (M,)); centres closer than `min_gap` to an existing gaussian
     (nothing to fill) are dropped.
     """
-    from scipy.spatial import cKDTree
-
     rng = rng or np.random.default_rng(0)
     if len(means) < 2:
         return np.zeros((0, 3)), np.zeros((0, colors.shape[1])), np.zeros(0)

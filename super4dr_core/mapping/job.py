@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from super4dr_core.errors import Super4DRError
 from super4dr_core.mapping.config import MapOptimizerConfig
 from super4dr_core.mapping.optimizer import Progress
 from super4dr_core.mapping.spool import KeyframeSpool
@@ -104,8 +105,7 @@ class MapJob:
                   eta_s=p.eta_s)
 
     def _run(self) -> None:
-        from super4dr_core.errors import Super4DRError
-        from super4dr_core.mapping.run import optimize_and_export
+        from super4dr_core.mapping.run import optimize_and_export  # deferred: torch
 
         try:
             self._set(state="loading")

@@ -8,14 +8,17 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import numba
 import numpy as np
 import torch
 
 from super4dr_core.errors import Super4DRError
 from super4dr_core.eval.images import psnr
+from super4dr_core.mapping import ops
 from super4dr_core.mapping.config import MapOptimizerConfig
 from super4dr_core.mapping.gaussians import Gaussians, Keyframe, init_gaussians
 from super4dr_core.mapping.losses import depth_loss, normal_loss, photometric_loss
+from super4dr_core.mapping.priors import PriorSet, ViewPriors, build_priors
 from super4dr_core.mapping.strategy import RadarGrowth, RefineContext, Vanilla3DGS, make_strategy
 
 __all__ = ["MapOptimizer", "OptimizedMap", "Progress", "scene_scale"]
@@ -37,7 +40,7 @@ class Progress:
         return (self.iterations - self.iteration) / max(self.its_per_s, 1e-9)
 
 
-@dataclass
+@dataclass(kw_only=True)
 class OptimizedMap:
     gaussians: Gaussians
     sky: np.ndarray  # (N,) bool: sky gaussians (rendered, left out of the map)
@@ -52,6 +55,37 @@ class OptimizedMap:
     background: np.ndarray | None = None  # (C,) the colour behind the gaussians
     events: dict[str, int] = field(default_factory=dict)  # what the strategy did: cloned, split, pruned, ground...
     evaluations: list[dict[str, float]] = field(default_factory=list)  # held-out PSNR every `eval_every` steps
+
+
+@dataclass(kw_only=True)
+class _Run:
+    """One optimization run's state: set up by `_setup`, advanced by `_step`, read by `_result`."""
+
+    kfs: list[Keyframe]  # resized to the config's width
+    train: list[int]
+    test: list[int]
+    targets: list[torch.Tensor]
+    priors: PriorSet
+    uses_priors: bool  # whether any module asks them
+    up: np.ndarray
+    gs: Gaussians
+    opts: dict[str, torch.optim.Optimizer]  # per gaussian parameter (the strategy prunes and grows them)
+    background: torch.Tensor
+    bg_opt: torch.optim.Optimizer | None  # the learned background's
+    strategy: Vanilla3DGS
+    state: dict
+    rng: np.random.Generator
+    decay: float  # of the means' learning rate per iteration
+    t_start: float
+    t_loop: float
+    t_last: float
+    it_last: int = 0
+    step: int = 0
+    cancelled: bool = False
+    order: list[int] = field(default_factory=list)
+    history: list[dict[str, float]] = field(default_factory=list)
+    evaluations: list[dict[str, float]] = field(default_factory=list)
+    events: dict[str, int] = field(default_factory=dict)
 
 
 def scene_scale(points: np.ndarray, keyframes: list[Keyframe]) -> float:
@@ -98,18 +132,26 @@ class MapOptimizer:
         train = [i for i in range(n) if i not in set(test)]
         return train, test
 
-    def run(self, points: np.ndarray, keyframes: list[Keyframe], *, priors=None,
+    def run(self, points: np.ndarray, keyframes: list[Keyframe], *, priors: PriorSet | None = None,
             progress: Callable[[Progress], None] | None = None, should_stop: Callable[[], bool] | None = None,
             progress_every: int = 10) -> OptimizedMap:
-        from super4dr_core.mapping.priors import PriorSet, build_priors
+        """Optimize gaussians initialised from `points` (N, 3) against the keyframes' images; `priors`: built from
+        the config (and the points) when None."""
+        run = self._setup(points, keyframes, priors)
+        for step in range(1, self.config.iterations + 1):
+            run.step = step
+            if should_stop is not None and should_stop():
+                run.cancelled = True
+                break
+            self._step(run, step, progress, progress_every)
+        return self._result(run)
 
+    def _setup(self, points: np.ndarray, keyframes: list[Keyframe], priors: PriorSet | None) -> _Run:
         c = self.config
         if not keyframes:
             raise Super4DRError("map optimization needs at least one keyframe")
         if c.threads > 0:
             torch.set_num_threads(c.threads)
-            import numba
-
             numba.set_num_threads(min(c.threads, numba.config.NUMBA_NUM_THREADS))
         torch.manual_seed(c.seed)
         t_start = time.perf_counter()
@@ -127,87 +169,92 @@ class MapOptimizer:
             priors = build_priors(pts, up, **vars(c.priors)) if uses_priors else PriorSet()
         log.info("priors: %s", priors.describe())
         gs = init_gaussians(pts, train_kfs, sh_degree=c.sh_degree)
-        from super4dr_core.mapping import ops
-
         lrs = {"means": c.lr_means * scale, "scales": c.lr_scales, "quats": c.lr_quats,
                "opacities": c.lr_opacities, "sh0": c.lr_sh, "shN": c.lr_sh / 20.0}
         opts = ops.make_optimizers(gs, lrs)
-        C = gs.channels
-        background = torch.full((C,), 1.0 if c.background == "white" else 0.0)
+        background = torch.full((gs.channels,), 1.0 if c.background == "white" else 0.0)
+        bg_opt = None
         if c.background == "learned":
-            background = torch.nn.Parameter(torch.full((C,), 0.5))
+            background = torch.nn.Parameter(torch.full((gs.channels,), 0.5))
             bg_opt = torch.optim.Adam([background], lr=1e-2)
         strategy = self.strategy()
         state = strategy.initialize_state(len(gs), scale)
-        rng = np.random.default_rng(c.seed)
-        targets = [torch.from_numpy(kf.image) for kf in kfs]
-        order: list[int] = []
-        history: list[dict[str, float]] = []
-        evaluations: list[dict[str, float]] = []
-        events: dict[str, int] = {}
         t_loop = time.perf_counter()
-        t_last, it_last = t_loop, 0
-        cancelled = False
-        decay = 0.01 ** (1.0 / max(c.iterations, 1))
-        for step in range(1, c.iterations + 1):
-            if should_stop is not None and should_stop():
-                cancelled = True
-                break
-            if not order:
-                order = list(rng.permutation(len(train)))
-            slot = order.pop()
-            i = train[slot]
-            kf = kfs[i]
-            sh_deg = min(c.sh_degree, step // 500)
-            out = gs.render(kf.camera, backend=c.backend, sh_degree=sh_deg, background=background)
-            loss = photometric_loss(out.rgb, targets[i], ssim_lambda=c.loss.ssim_lambda, gamma=c.loss.gamma)
-            depth, normals, sky = priors.get(i, kf) if uses_priors else (None, None, None)
-            if m.depth_normal_loss:
-                not_sky = None if sky is None else torch.from_numpy(~sky)
-                if depth is not None:
-                    loss = loss + c.loss.depth_weight * depth_loss(out.depth, out.alpha, torch.from_numpy(depth),
-                                                                   not_sky)
-                if normals is not None:
-                    loss = loss + c.loss.normal_weight * normal_loss(out.normal, out.alpha,
-                                                                     torch.from_numpy(normals), not_sky)
-            strategy.step_pre_backward(out)
-            loss.backward()
-            if m.multiview:
-                loss_mv = self._multiview(gs, kfs, targets, train, slot, rng, sh_deg, background)
-                loss = loss + loss_mv.detach() if loss_mv is not None else loss
-            ctx = RefineContext(kf, i, depth if m.ground_completion else None,
-                                sky if m.sky_decoupling else None, up)
-            with torch.no_grad():
-                for o in [*opts.values(), *([bg_opt] if c.background == "learned" else [])]:
-                    o.step()
-                    o.zero_grad(set_to_none=True)
-            opts["means"].param_groups[0]["lr"] *= decay
-            for k, v in strategy.step_post_backward(gs, opts, state, step, out, ctx).items():
-                events[k] = events.get(k, 0) + v
-            if c.eval_every and test and step % c.eval_every == 0:
-                evaluations.append({"iteration": step, "test_psnr_db": self._heldout_psnr(gs, kfs, test, background)})
-                log.info("iteration %d: held-out PSNR %.2f dB", step, evaluations[-1]["test_psnr_db"])
-            if step % progress_every == 0 or step == c.iterations:
-                now = time.perf_counter()
-                p = Progress(step, c.iterations, float(loss.detach()),
-                             psnr(out.rgb.detach().clamp(0, 1).numpy(), kf.image), len(gs),
-                             (step - it_last) / max(now - t_last, 1e-9))
-                t_last, it_last = now, step
-                history.append({"iteration": step, "loss": p.loss, "psnr": p.psnr, "gaussians": p.gaussians})
-                if progress is not None:
-                    progress(p)
+        return _Run(kfs=kfs, train=train, test=test, targets=[torch.from_numpy(kf.image) for kf in kfs],
+                    priors=priors, uses_priors=uses_priors, up=up, gs=gs, opts=opts, background=background,
+                    bg_opt=bg_opt,
+                    strategy=strategy, state=state, rng=np.random.default_rng(c.seed),
+                    decay=0.01 ** (1.0 / max(c.iterations, 1)), t_start=t_start, t_loop=t_loop, t_last=t_loop)
+
+    def _step(self, run: _Run, step: int, progress: Callable[[Progress], None] | None, progress_every: int) -> None:
+        """One iteration: a training view's losses, the optimizers' step, the strategy's refinement, and the
+        held-out evaluation / progress report when they are due."""
+        c = self.config
+        m = c.active_modules()
+        gs = run.gs
+        if not run.order:
+            run.order = list(run.rng.permutation(len(run.train)))
+        slot = run.order.pop()
+        i = run.train[slot]
+        kf = run.kfs[i]
+        sh_deg = min(c.sh_degree, step // 500)
+        out = gs.render(kf.camera, backend=c.backend, sh_degree=sh_deg, background=run.background)
+        loss = photometric_loss(out.rgb, run.targets[i], ssim_lambda=c.loss.ssim_lambda, gamma=c.loss.gamma)
+        view = run.priors.get(i, kf) if run.uses_priors else ViewPriors()
+        if m.depth_normal_loss:
+            not_sky = None if view.sky is None else torch.from_numpy(~view.sky)
+            if view.depth is not None:
+                loss = loss + c.loss.depth_weight * depth_loss(out.depth, out.alpha, torch.from_numpy(view.depth),
+                                                               not_sky)
+            if view.normals is not None:
+                loss = loss + c.loss.normal_weight * normal_loss(out.normal, out.alpha,
+                                                                 torch.from_numpy(view.normals), not_sky)
+        run.strategy.step_pre_backward(out)
+        loss.backward()
+        if m.multiview:
+            loss_mv = self._multiview(gs, run.kfs, run.targets, run.train, slot, run.rng, sh_deg, run.background)
+            loss = loss + loss_mv.detach() if loss_mv is not None else loss
+        ctx = RefineContext(kf, i, view.depth if m.ground_completion else None,
+                            view.sky if m.sky_decoupling else None, run.up)
+        with torch.no_grad():
+            for o in [*run.opts.values(), *([run.bg_opt] if run.bg_opt is not None else [])]:
+                o.step()
+                o.zero_grad(set_to_none=True)
+        run.opts["means"].param_groups[0]["lr"] *= run.decay
+        for k, v in run.strategy.step_post_backward(gs, run.opts, run.state, step, out, ctx).items():
+            run.events[k] = run.events.get(k, 0) + v
+        if c.eval_every and run.test and step % c.eval_every == 0:
+            run.evaluations.append({"iteration": step,
+                                    "test_psnr_db": self._heldout_psnr(gs, run.kfs, run.test, run.background)})
+            log.info("iteration %d: held-out PSNR %.2f dB", step, run.evaluations[-1]["test_psnr_db"])
+        if step % progress_every == 0 or step == c.iterations:
+            now = time.perf_counter()
+            p = Progress(step, c.iterations, float(loss.detach()),
+                         psnr(out.rgb.detach().clamp(0, 1).numpy(), kf.image), len(gs),
+                         (step - run.it_last) / max(now - run.t_last, 1e-9))
+            run.t_last, run.it_last = now, step
+            run.history.append({"iteration": step, "loss": p.loss, "psnr": p.psnr, "gaussians": p.gaussians})
+            if progress is not None:
+                progress(p)
+
+    def _result(self, run: _Run) -> OptimizedMap:
+        """The dense map: centres and colours of the opaque gaussians that are not sky."""
+        c = self.config
         t_end = time.perf_counter()
-        sky_mask = (RadarGrowth.sky_mask(state).numpy() if isinstance(strategy, RadarGrowth) and m.sky_decoupling
+        gs = run.gs
+        sky_mask = (RadarGrowth.sky_mask(run.state).numpy()
+                    if isinstance(run.strategy, RadarGrowth) and c.active_modules().sky_decoupling
                     else np.zeros(len(gs), bool))
-        opac = gs.opacities().detach().numpy()
-        keep = (~sky_mask) & (opac >= c.min_map_opacity)
-        means = gs.means.detach().numpy()
-        colors = gs.colors().detach().numpy()
-        return OptimizedMap(gs, sky_mask, means[keep].astype(np.float64), colors[keep], train, test,
-                            priors.describe(), {"setup_s": t_loop - t_start, "optimize_s": t_end - t_loop,
-                                                "iterations": float(step), "its_per_s": step / max(t_end - t_loop,
-                                                                                                   1e-9)},
-                            history, cancelled, background.detach().numpy().copy(), events, evaluations)
+        keep = (~sky_mask) & (gs.opacities().detach().numpy() >= c.min_map_opacity)
+        optimize_s = t_end - run.t_loop
+        return OptimizedMap(
+            gaussians=gs, sky=sky_mask, dense_points=gs.means.detach().numpy()[keep].astype(np.float64),
+            dense_colors=gs.colors().detach().numpy()[keep], train_indices=run.train, test_indices=run.test,
+            priors=run.priors.describe(),
+            timings={"setup_s": run.t_loop - run.t_start, "optimize_s": optimize_s, "iterations": float(run.step),
+                     "its_per_s": run.step / max(optimize_s, 1e-9)},
+            history=run.history, cancelled=run.cancelled, background=run.background.detach().numpy().copy(),
+            events=run.events, evaluations=run.evaluations)
 
     def _heldout_psnr(self, gs: Gaussians, kfs: list[Keyframe], test: list[int], background: torch.Tensor) -> float:
         """The mean PSNR of the held-out views as the gaussians render them now."""

@@ -50,7 +50,7 @@ class NormalPrior(Protocol):
 
 
 def _image_tensor(keyframe: Keyframe):
-    import torch
+    import torch  # deferred: torch
 
     img = keyframe.image
     if img.shape[2] == 1:
@@ -59,14 +59,14 @@ def _image_tensor(keyframe: Keyframe):
 
 
 def _resize(t, height: int, width: int):
-    import torch.nn.functional as F
+    import torch.nn.functional as F  # deferred: torch
 
     return F.interpolate(t, size=(height, width), mode="bilinear", align_corners=False)
 
 
 def _model_input(keyframe: Keyframe, size: int):
     """The image resized to size x size and normalized with the ImageNet mean and std (1, 3, size, size)."""
-    import torch
+    import torch  # deferred: torch
 
     x = _resize(_image_tensor(keyframe), size, size)
     mean = torch.tensor([0.485, 0.456, 0.406])[None, :, None, None]
@@ -85,8 +85,8 @@ class DepthAnythingPrior:
     """Depth Anything V2 (transformers `AutoModelForDepthEstimation`) from a local folder."""
 
     def __init__(self, path: str | Path, *, input_size: int = 518, scale: float = 1.0) -> None:
-        import torch
-        from transformers import AutoModelForDepthEstimation
+        import torch  # deferred: torch
+        from transformers import AutoModelForDepthEstimation  # deferred: transformers (optional)
 
         self.model = AutoModelForDepthEstimation.from_pretrained(str(_check_path(path, "depth model"))).eval()
         self.input_size = int(input_size) // 14 * 14
@@ -108,8 +108,8 @@ class SegmentationSkyPrior:
     """A semantic segmentation model (transformers `AutoModelForSemanticSegmentation`): its "sky" classes."""
 
     def __init__(self, path: str | Path, *, input_size: int = 512) -> None:
-        import torch
-        from transformers import AutoModelForSemanticSegmentation
+        import torch  # deferred: torch
+        from transformers import AutoModelForSemanticSegmentation  # deferred: transformers (optional)
 
         self.model = AutoModelForSemanticSegmentation.from_pretrained(str(_check_path(path, "sky model"))).eval()
         labels = getattr(self.model.config, "id2label", {}) or {}
@@ -134,7 +134,7 @@ class TorchScriptNormalPrior:
     """A normal estimator saved with torch.jit.save: (1,3,H,W) image in [0,1] -> (1,3,H,W) camera-frame normals."""
 
     def __init__(self, path: str | Path) -> None:
-        import torch
+        import torch  # deferred: torch
 
         self.model = torch.jit.load(str(_check_path(path, "normal model")), map_location="cpu").eval()
         self.name = f"torchscript ({Path(path).name})"
@@ -161,7 +161,7 @@ class RadarDepthPrior:
 
     def structure_depth(self, keyframe: Keyframe) -> np.ndarray:
         """z-buffer of the map points above the ground, each spread over spread_px (inf where none)."""
-        import cv2
+        import cv2  # deferred: OpenCV
 
         cam = keyframe.camera
         uv, z, ok = cam.in_view(self.points, near=0.3, far=self.max_depth_m)
@@ -173,7 +173,7 @@ class RadarDepthPrior:
         return np.where(zb < 1e8, zb, np.inf).astype(np.float32)
 
     def __call__(self, keyframe: Keyframe) -> np.ndarray:
-        from super4dr_core.mapping.growth import fit_ground_plane
+        from super4dr_core.mapping.growth import fit_ground_plane  # deferred: torch
 
         cam = keyframe.camera
         rays, origin = cam.rays()
@@ -236,7 +236,7 @@ class HeuristicSkyPrior:
         self.up = np.asarray(up, np.float64)
 
     def __call__(self, keyframe: Keyframe) -> np.ndarray:
-        import cv2
+        import cv2  # deferred: OpenCV
 
         img = keyframe.image
         rgb = np.repeat(img, 3, 2) if img.shape[2] == 1 else img
@@ -254,6 +254,15 @@ class HeuristicSkyPrior:
         return np.isin(labels, top[top > 0])
 
 
+@dataclass(frozen=True)
+class ViewPriors:
+    """What the priors say about one keyframe (None: that prior is off)."""
+
+    depth: np.ndarray | None = None  # (H, W) metres along the optical axis, NaN where unknown
+    normals: np.ndarray | None = None  # (H, W, 3) camera frame
+    sky: np.ndarray | None = None  # (H, W) bool
+
+
 @dataclass
 class PriorSet:
     """The priors in use and a per-keyframe cache of their outputs."""
@@ -267,13 +276,12 @@ class PriorSet:
         return {k: (getattr(self, k).name if getattr(self, k) is not None else "off")
                 for k in ("depth", "normal", "sky")}
 
-    def get(self, index: int, keyframe: Keyframe) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
-        """(depth, normals, sky) of keyframe `index`, computed once."""
+    def get(self, index: int, keyframe: Keyframe) -> ViewPriors:
+        """The priors of keyframe `index`, computed once."""
         if index not in self._cache:
             d = self.depth(keyframe) if self.depth is not None else None
-            n = self.normal(keyframe, d) if self.normal is not None else None
-            s = self.sky(keyframe) if self.sky is not None else None
-            self._cache[index] = (d, n, s)
+            self._cache[index] = ViewPriors(depth=d, normals=self.normal(keyframe, d) if self.normal is not None
+                                            else None, sky=self.sky(keyframe) if self.sky is not None else None)
         return self._cache[index]
 
 

@@ -9,12 +9,19 @@ from __future__ import annotations
 import json
 import logging
 from collections.abc import Callable
+from copy import deepcopy
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import yaml
 
+from super4dr_core.config import to_dict
+from super4dr_core.eval.images import psnr, ssim
+from super4dr_core.eval.maps import evaluate_maps_in_views
+from super4dr_core.io.ply import write_points_colors_ply, write_points_ply
 from super4dr_core.mapping.config import ABLATION_STEPS, MapOptimizerConfig
+from super4dr_core.mapping.export import write_gaussians_ply, write_png
 from super4dr_core.mapping.inputs import MappingInput
 from super4dr_core.mapping.optimizer import MapOptimizer, OptimizedMap, Progress
 
@@ -26,9 +33,6 @@ log = logging.getLogger(__name__)
 def evaluate(result: OptimizedMap, inp: MappingInput, optimizer: MapOptimizer) -> dict[str, Any]:
     """Map metrics of the raw and the optimized map against the reference, all three cropped alike to what the
     views show (inside a frustum, up to `inp.eval_depth_m`), rendering metrics on the held-out views."""
-    from super4dr_core.eval.images import psnr, ssim
-    from super4dr_core.eval.maps import evaluate_maps_in_views
-
     out: dict[str, Any] = {"gaussians": len(result.gaussians), "sky_gaussians": int(result.sky.sum()),
                            "dense_points": len(result.dense_points), "radar_points": len(inp.points),
                            "keyframes": len(inp.keyframes), "train_views": len(result.train_indices),
@@ -57,12 +61,6 @@ def optimize_and_export(inp: MappingInput, config: MapOptimizerConfig, out_dir: 
                         ) -> tuple[dict[str, Any], OptimizedMap]:
     """Run one optimization of `inp`, write the output folder, return the metrics (also in metrics.json) and the
     optimized map."""
-    import yaml
-
-    from super4dr_core.config import to_dict
-    from super4dr_core.io.ply import write_points_colors_ply, write_points_ply
-    from super4dr_core.mapping.export import write_gaussians_ply, write_png
-
     out = Path(out_dir)
     (out / "renders").mkdir(parents=True, exist_ok=True)
     (out / "config.yaml").write_text(yaml.safe_dump(to_dict(config), sort_keys=False))
@@ -86,8 +84,6 @@ def ablation(inp: MappingInput, config: MapOptimizerConfig, out_dir: str | Path,
              ) -> list[dict[str, Any]]:
     """The paper's module ablation: the baseline (Vanilla3DGS), then each module added in turn (equal iterations,
     initialization and seed). Each row's outputs go to out_dir/<row>/."""
-    from copy import deepcopy
-
     rows = []
     for step in ABLATION_STEPS:
         cfg = deepcopy(config)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
 from super4dr_core.mapping.render import Camera
 
@@ -23,8 +24,6 @@ def neighbourhood_prune_mask(means: torch.Tensor, max_scales: torch.Tensor, radi
                              tau_d: float, tau_s: float, tau_r: float) -> torch.Tensor:
     """Eq. 31: prune when the mean distance to the k nearest gaussians exceeds tau_d AND (the largest scale exceeds
     tau_s OR the screen radius exceeds tau_r). Large gaussians with dense neighbours survive to be split."""
-    from scipy.spatial import cKDTree
-
     pts = means.detach().cpu().numpy()
     if len(pts) < 2:
         return torch.zeros(len(pts), dtype=torch.bool)

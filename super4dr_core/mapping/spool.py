@@ -17,6 +17,7 @@ angle or time since the last).
 
 from __future__ import annotations
 
+import io
 import json
 import os
 from dataclasses import dataclass
@@ -25,8 +26,10 @@ from pathlib import Path
 import numpy as np
 
 from super4dr_core.errors import Super4DRError
-from super4dr_core.mapping.gaussians import Keyframe
+from super4dr_core.io.ply import read_reference_map
+from super4dr_core.mapping.gaussians import Keyframe, MappingInput
 from super4dr_core.mapping.render import Camera
+from super4dr_core.voxel_map import VoxelMap
 
 __all__ = ["KeyframeSelector", "KeyframeSpool", "SpoolError"]
 
@@ -40,7 +43,8 @@ class SpoolError(Super4DRError):
 @dataclass
 class KeyframeSelector:
     """An image becomes a keyframe when the camera moved `min_distance_m`, turned `min_angle_deg` or
-    `max_interval_s` passed since the last keyframe (0 disables a criterion; the first image always counts)."""
+    `max_interval_s` passed since the last keyframe (0 disables a criterion, all three 0: every image; the first
+    image always counts)."""
 
     min_distance_m: float = 1.0
     min_angle_deg: float = 10.0
@@ -48,7 +52,7 @@ class KeyframeSelector:
     _last: tuple[int, np.ndarray] | None = None
 
     def accept(self, stamp_ns: int, T_world_camera: np.ndarray) -> bool:
-        if self._last is None:
+        if self._last is None or not (self.min_distance_m or self.min_angle_deg or self.max_interval_s):
             self._last = (stamp_ns, T_world_camera)
             return True
         s0, T0 = self._last
@@ -66,6 +70,13 @@ class KeyframeSelector:
     def resume(self, stamp_ns: int, T_world_camera: np.ndarray) -> None:
         """Continue from a keyframe already in a spool."""
         self._last = (stamp_ns, T_world_camera)
+
+
+def thin_evenly(items: list, n: int) -> list:
+    """At most `n` of `items`, evenly spread over them, first and last included (0: all)."""
+    if not n or len(items) <= n:
+        return list(items)
+    return [items[i] for i in np.linspace(0, len(items) - 1, n).round().astype(int)]
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
@@ -131,7 +142,7 @@ class KeyframeSpool:
 
     def add_keyframe(self, image: np.ndarray, camera: Camera, stamp_ns: int) -> int:
         """Write one posed image; returns its index."""
-        import cv2
+        import cv2  # deferred: OpenCV
 
         img = np.asarray(image)
         if img.dtype != np.uint8:
@@ -161,8 +172,6 @@ class KeyframeSpool:
 
     def add_points(self, points_world: np.ndarray) -> int:
         """Write one scan's radar points (world frame); returns its index."""
-        import io
-
         pts = np.asarray(points_world, np.float32).reshape(-1, 3)
         buf = io.BytesIO()
         np.save(buf, pts)
@@ -221,7 +230,7 @@ class KeyframeSpool:
         return int(m["stamp_ns"]), np.asarray(m["T_world_camera"], np.float64)
 
     def keyframes(self) -> list[Keyframe]:
-        import cv2
+        import cv2  # deferred: OpenCV
 
         out = []
         for p in self._keyframe_files():
@@ -243,8 +252,6 @@ class KeyframeSpool:
 
     def points(self, voxel_size_m: float = 0.3, max_voxels: int = 200_000) -> np.ndarray:
         """The radar map: every spooled scan accumulated in a voxel map (as odom_node's map)."""
-        from super4dr_core.voxel_map import VoxelMap
-
         vmap = VoxelMap(voxel_size_m, max_voxels)
         for p in sorted(self.radar_dir.glob("scan_*.npy")):
             try:
@@ -257,18 +264,12 @@ class KeyframeSpool:
 
     def load(self, *, voxel_size_m: float = 0.3, max_keyframes: int = 0):
         """The spool as a MappingInput (a reference map is read from reference_map.ply beside it, when there)."""
-        from super4dr_core.io.ply import read_points_ply
-        from super4dr_core.mapping.inputs import MappingInput
-
         kfs = self.keyframes()
         if not kfs:
             raise SpoolError(f"{self.path}: no keyframes")
-        if max_keyframes and len(kfs) > max_keyframes:
-            pick = np.linspace(0, len(kfs) - 1, max_keyframes).round().astype(int)
-            kfs = [kfs[i] for i in pick]
+        kfs = thin_evenly(kfs, max_keyframes)
         points = self.points(voxel_size_m)
         if not len(points):
             raise SpoolError(f"{self.path}: no radar points")
-        ref = self.path / "reference_map.ply"
-        reference = read_points_ply(ref) if ref.exists() else None
-        return MappingInput(points, kfs, reference, None, 0.3, str(self.path))
+        return MappingInput(points=points, keyframes=kfs, reference=read_reference_map(self.path),
+                            fscore_threshold_m=0.3, source=str(self.path))

@@ -15,7 +15,9 @@ from typing import Any
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
+from super4dr_core.errors import ConfigError
 from super4dr_core.mapping import ops
 from super4dr_core.mapping.gaussians import Gaussians, Keyframe
 from super4dr_core.mapping.render import RenderOutput
@@ -185,7 +187,7 @@ class RadarGrowth(Vanilla3DGS):
                 and ctx.index not in state["sky_done"] and step <= self.ground_stop_iter):
             report["sky"] = self._complete_sky(gaussians, optimizers, state, ctx)
         if self.sky_decoupling and ctx.sky is not None:
-            from super4dr_core.mapping.separation import sky_votes
+            from super4dr_core.mapping.separation import sky_votes  # deferred: torch
 
             seen, sky = sky_votes(gaussians.means.detach().numpy(), ctx.keyframe.camera, ctx.sky)
             state["sky_seen"] += torch.from_numpy(seen.astype(np.float32))
@@ -199,7 +201,7 @@ class RadarGrowth(Vanilla3DGS):
         return ~self.sky_mask(state) if self.sky_decoupling else torch.ones(n, dtype=torch.bool)
 
     def _complete_ground(self, gaussians, optimizers, state, ctx) -> int:
-        from super4dr_core.mapping.growth import _rotation_to, ground_completion, new_gaussians
+        from super4dr_core.mapping.growth import _rotation_to, ground_completion, new_gaussians  # deferred: torch
 
         state["ground_done"].add(ctx.index)
         if len(gaussians) >= self.max_gaussians:
@@ -219,9 +221,7 @@ class RadarGrowth(Vanilla3DGS):
         return len(pts)
 
     def _complete_sky(self, gaussians, optimizers, state, ctx) -> int:
-        from scipy.spatial import cKDTree
-
-        from super4dr_core.mapping.growth import new_gaussians
+        from super4dr_core.mapping.growth import new_gaussians  # deferred: torch
 
         state["sky_done"].add(ctx.index)
         room = self.max_gaussians - len(gaussians)
@@ -253,7 +253,7 @@ class RadarGrowth(Vanilla3DGS):
         report = super()._grow(gaussians, optimizers, state, step, ctx)
         if not self.ga_densification:
             return report
-        from super4dr_core.mapping.growth import interpolate, new_gaussians, resplit
+        from super4dr_core.mapping.growth import interpolate, new_gaussians, resplit  # deferred: torch
 
         # re-split: the children of this step's binary split (appended last) that are still large become M
         # smaller ones around them
@@ -294,7 +294,7 @@ class RadarGrowth(Vanilla3DGS):
         if not self.nb_pruning:
             big = super()._prune_large(gaussians, state, step)
         else:
-            from super4dr_core.mapping.separation import neighbourhood_prune_mask
+            from super4dr_core.mapping.separation import neighbourhood_prune_mask  # deferred: torch
 
             s = state["scene_scale"]
             big = neighbourhood_prune_mask(gaussians.means, gaussians.scales().max(dim=1).values, state["radii"],
@@ -307,8 +307,6 @@ class RadarGrowth(Vanilla3DGS):
 def make_strategy(name: str, **kwargs: Any) -> Vanilla3DGS:
     """`radar` (RadarGrowth) or `vanilla` (Vanilla3DGS) built with `kwargs` (their dataclass fields): the one
     strategy factory (MapOptimizer.strategy() gives it the schedule and the config's `densify` overrides)."""
-    from super4dr_core.errors import ConfigError
-
     classes: dict[str, type[Vanilla3DGS]] = {"radar": RadarGrowth, "vanilla": Vanilla3DGS}
     if name not in classes:
         raise ConfigError(f"unknown strategy '{name}' (radar or vanilla)")

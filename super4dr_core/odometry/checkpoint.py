@@ -8,6 +8,9 @@ from pathlib import Path
 
 import torch
 
+from super4dr_core import __version__
+from super4dr_core.config import from_dict, to_dict
+from super4dr_core.errors import OdometryError
 from super4dr_core.odometry.config import NetworkConfig
 from super4dr_core.odometry.network import RadarOdometryNet
 
@@ -19,9 +22,6 @@ CHECKPOINT_VERSION = 1
 def build_checkpoint(net: RadarOdometryNet, optimizer, scheduler, config, epoch: int, history: list[dict]) -> dict:
     """The checkpoint dict of a network and its training state (tensors and plain types only); `config` is the
     TrainConfig."""
-    from super4dr_core import __version__
-    from super4dr_core.config import to_dict
-
     return {"version": CHECKPOINT_VERSION, "super4dr_version": __version__, "state_dict": net.state_dict(),
             "network": to_dict(config.network), "train": to_dict(config), "epoch": epoch,
             "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(), "history": history}
@@ -29,8 +29,6 @@ def build_checkpoint(net: RadarOdometryNet, optimizer, scheduler, config, epoch:
 
 def read_checkpoint(path: str | Path) -> dict:
     """A checkpoint dict, loaded weights_only and checked; OdometryError otherwise."""
-    from super4dr_core.errors import OdometryError
-
     try:
         ckpt = torch.load(Path(path), map_location="cpu", weights_only=True)
     except (OSError, RuntimeError, EOFError) as err:
@@ -42,8 +40,6 @@ def read_checkpoint(path: str | Path) -> dict:
 
 def load_checkpoint(path: str | Path) -> tuple[RadarOdometryNet, dict]:
     """The network of a checkpoint (eval mode) and the checkpoint dict; weights_only loading."""
-    from super4dr_core.config import from_dict
-
     ckpt = read_checkpoint(path)
     net = RadarOdometryNet(from_dict(NetworkConfig, ckpt["network"]))
     net.load_state_dict(ckpt["state_dict"])

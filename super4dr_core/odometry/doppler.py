@@ -12,7 +12,6 @@ import numpy as np
 
 from super4dr_core.odometry.config import DopplerConfig
 
-
 RANSAC_SCORE_POINTS = 2000
 
 

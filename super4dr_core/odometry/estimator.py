@@ -82,7 +82,7 @@ class RadarOdometry:
         self.config = config or OdometryConfig()
         self.learned = None
         if self.config.uses_model:
-            from super4dr_core.odometry.learned import LearnedMotion
+            from super4dr_core.odometry.learned import LearnedMotion  # deferred: the network (torch)
 
             self.learned = LearnedMotion(self.config.model)
         self.reset()

@@ -108,6 +108,7 @@ def register_points(
     """
     source = np.ascontiguousarray(source, dtype=np.float64)
     if backend == "numba":
+        # deferred: numba kernels (compiled or loaded from the cache on first use)
         from super4dr_core.odometry import _kernels
 
         grid = local_map.grid(threshold_m)

@@ -10,6 +10,7 @@ from collections import deque
 import numpy as np
 
 from super4dr_core.odometry.config import ModelConfig
+from super4dr_core.odometry.scans import build_target, prepare_scan
 from super4dr_core.types import RadarScan
 
 __all__ = ["LearnedMotion"]
@@ -19,9 +20,9 @@ class LearnedMotion:
     """Scan-by-scan inference of a trained network (`from_network` for one already loaded)."""
 
     def __init__(self, config: ModelConfig) -> None:
-        import torch
+        import torch  # deferred: torch
 
-        from super4dr_core.odometry.checkpoint import load_checkpoint
+        from super4dr_core.odometry.checkpoint import load_checkpoint  # deferred: torch
 
         if config.threads:
             torch.set_num_threads(config.threads)
@@ -36,7 +37,7 @@ class LearnedMotion:
         return self
 
     def _setup(self, net, checkpoint: dict | None) -> None:
-        import torch
+        import torch  # deferred: torch
 
         self.net, self.checkpoint = net, checkpoint
         self._torch = torch
@@ -54,15 +55,12 @@ class LearnedMotion:
         """T_prev_curr (4, 4) from the previous scan to this one, starting from `prior` (a motion guess, e.g.
         constant velocity; None: the network's last step); identity for the first. The target is built from
         the last scans posed by the network's own steps."""
-        from super4dr_core.odometry.scans import prepare_scan
-
         cur = prepare_scan(scan.xyz, scan.rrv, scan.rcs, self.net.config, self._rng, scan.stamp_ns)
         return self.step_prepared(cur, prior)
 
     def step_prepared(self, cur, prior: np.ndarray | None = None) -> np.ndarray:
         """`step` for a scan already through `prepare_scan` (a PreparedScan)."""
-        from super4dr_core.odometry.network import batch_scans, gather_encodings
-        from super4dr_core.odometry.scans import build_target
+        from super4dr_core.odometry.network import batch_scans, gather_encodings  # deferred: torch
 
         torch = self._torch
         T = np.eye(4)

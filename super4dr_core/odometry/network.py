@@ -64,7 +64,7 @@ def knn(query: torch.Tensor, ref: torch.Tensor, k: int) -> torch.Tensor:
     the CPU a numba kernel, elsewhere cdist + topk)."""
     k = min(k, ref.shape[1])
     if query.device.type == "cpu":
-        from super4dr_core.odometry._kernels import knn_brute
+        from super4dr_core.odometry._kernels import knn_brute  # deferred: numba kernels
 
         q = query.detach().to(torch.float64).numpy()
         r = ref.detach().to(torch.float64).numpy()

@@ -11,6 +11,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 _MAX_CELLS_PER_POINT = 4
 
@@ -41,6 +42,7 @@ def build_grid_async(points: np.ndarray, min_cell_m: float) -> Callable[[], Voxe
         empty = VoxelGrid(pts, np.zeros(0, np.int64), np.zeros(2, np.int64), np.zeros(3), np.ones(3, np.int64),
                           float(min_cell_m))
         return lambda: empty
+    # deferred: numba kernels (compiled or loaded from the cache on first use)
     from super4dr_core.odometry import _kernels
 
     lo, hi = _kernels.bounds(pts)
@@ -66,6 +68,7 @@ def query_grid(grid: VoxelGrid, queries: np.ndarray, radius_m: float) -> tuple[n
     q = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3)
     if len(grid.points) == 0:
         return np.full(len(q), np.inf), np.full(len(q), -1, np.int64)
+    # deferred: numba kernels (compiled or loaded from the cache on first use)
     from super4dr_core.odometry import _kernels
 
     dist, j = _kernels.grid_query(grid.points, grid.cell_start, grid.origin, grid.cell_m, grid.dims, q,
@@ -75,7 +78,5 @@ def query_grid(grid: VoxelGrid, queries: np.ndarray, radius_m: float) -> tuple[n
 
 def query_reference(points: np.ndarray, queries: np.ndarray, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
     """The same result with scipy's cKDTree (slow path, for tests)."""
-    from scipy.spatial import cKDTree
-
     d, i = cKDTree(points).query(queries, k=1, distance_upper_bound=radius_m)
     return d, np.where(np.isfinite(d), i, -1)

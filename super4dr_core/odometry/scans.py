@@ -7,7 +7,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from super4dr_core.geometry import invert
 from super4dr_core.odometry.config import NetworkConfig
+from super4dr_core.odometry.doppler import estimate_ego_velocity
 
 __all__ = ["PreparedScan", "build_target", "farthest_point_sampling", "point_features", "prepare_scan"]
 
@@ -38,7 +40,7 @@ def farthest_point_sampling(xyz: np.ndarray, n: int, rng: np.random.Generator, b
                                rng.choice(m, n - m, replace=True)]).astype(np.int64)
     first = int(rng.integers(m))
     if backend == "numba":
-        from super4dr_core.odometry._kernels import farthest_points
+        from super4dr_core.odometry._kernels import farthest_points  # deferred: numba kernels
 
         return farthest_points(np.ascontiguousarray(xyz, dtype=np.float64), n, first)
     chosen = np.empty(n, dtype=np.int64)
@@ -55,8 +57,6 @@ def point_features(xyz: np.ndarray, rrv: np.ndarray | None, rcs: np.ndarray | No
     velocity (RANSAC over the scan: a static point's radial velocity is -u . v; movers, ghosts and clutter
     deviate), in units of 2 m/s and clipped to +-5, and RCS in units of 20 dBsm. Missing fields, or a scan whose ego
     velocity cannot be estimated, give zeros."""
-    from super4dr_core.odometry.doppler import estimate_ego_velocity
-
     n = len(xyz)
     residual = np.zeros(n)
     if rrv is not None and n >= 3:
@@ -73,7 +73,7 @@ def prepare_scan(xyz: np.ndarray, rrv: np.ndarray | None, rcs: np.ndarray | None
                  rng: np.random.Generator, stamp_ns: int = 0) -> PreparedScan:
     """Height filter, DBSCAN cluster labels on the raw points, FPS to config.n_points; with
     `config.use_features`, `point_features` (Doppler residual, RCS)."""
-    from sklearn.cluster import DBSCAN
+    from sklearn.cluster import DBSCAN  # deferred: scikit-learn
 
     keep = (xyz[:, 2] >= config.min_height_m) & (xyz[:, 2] <= config.max_height_m)
     pts = np.asarray(xyz[keep], dtype=np.float64)
@@ -103,7 +103,6 @@ def build_target(scans: list[PreparedScan], poses: list[np.ndarray], config: Net
     unchanged (the paper's scan-to-scan target)."""
     if len(scans) == 1:
         return scans[0], np.arange(len(scans[0].xyz))
-    from super4dr_core.geometry import invert
 
     to_last = invert(poses[-1])
     parts, feats, labels = [], [], []

@@ -17,14 +17,19 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from super4dr_core.errors import ConfigError
 from super4dr_core.eval.training_curve import curve_path, plot_training_curve
+from super4dr_core.eval.trajectory import evaluate_odometry
+from super4dr_core.io.bags import BagReader
 from super4dr_core.odometry.checkpoint import build_checkpoint, read_checkpoint
 from super4dr_core.odometry.config import NetworkConfig
+from super4dr_core.odometry.estimator import RadarOdometry
 from super4dr_core.odometry.losses import LossConfig, SelfSupervisedObjective
 from super4dr_core.odometry.network import RadarOdometryNet, batch_scans, gather_encodings
 from super4dr_core.odometry.scans import PreparedScan, build_target, prepare_scan
+from super4dr_core.types import Trajectory
 
 __all__ = ["Sequence", "TrainConfig", "best_checkpoint_path", "load_sequence", "needs_teacher_poses",
            "prepare_sequence", "save_untrained", "train"]
@@ -67,8 +72,6 @@ def prepare_sequence(name: str, scans: Iterable, config: NetworkConfig, *, gt=No
     """Prepare radar scans (RadarScan, in time order: height filter, DBSCAN, FPS) into a Sequence; with
     `teacher`, the geometric odometry's pose of every scan (for L_tg and the submap targets, no labels). `gt` (a
     Trajectory) is only for validation."""
-    from super4dr_core.odometry.estimator import RadarOdometry
-
     rng = np.random.default_rng(seed)
     odometry = RadarOdometry() if teacher else None
     prepared = []
@@ -83,9 +86,6 @@ def prepare_sequence(name: str, scans: Iterable, config: NetworkConfig, *, gt=No
 def load_sequence(bag: str | Path, config: NetworkConfig, *, topic: str = "/radar/points",
                   gt_topic: str | None = "/ground_truth/odom", seed: int = 0, teacher: bool = False) -> Sequence:
     """`prepare_sequence` of every scan of a bag, with the bag's ground truth when it has one (validation only)."""
-    from super4dr_core.io.bags import BagReader
-    from super4dr_core.types import Trajectory
-
     with BagReader(bag) as reader:
         gt = None
         if gt_topic and gt_topic in {t.name for t in reader.topics()}:
@@ -170,7 +170,7 @@ def run_segment_batch(net: RadarOdometryNet, objective: SelfSupervisedObjective,
 def infer_sequence(net: RadarOdometryNet, scans: list[PreparedScan]) -> np.ndarray:
     """Poses (K, 4, 4) of a whole sequence, first = identity, as the learned estimator runs it (GRU state
     carried, each step from the last one, targets posed by the network's own steps)."""
-    from super4dr_core.odometry.learned import LearnedMotion
+    from super4dr_core.odometry.learned import LearnedMotion  # deferred: the network (torch)
 
     net.eval()
     motion = LearnedMotion.from_network(net)
@@ -184,9 +184,6 @@ def infer_sequence(net: RadarOdometryNet, scans: list[PreparedScan]) -> np.ndarr
 
 def validate_sequences(net: RadarOdometryNet, seqs: list[Sequence]) -> dict[str, float]:
     """Mean t_rel, r_rel over the sequences with ground truth."""
-    from super4dr_core.eval.trajectory import evaluate_odometry
-    from super4dr_core.types import Trajectory
-
     t_rel, r_rel = [], []
     for seq in seqs:
         if seq.gt is None:
@@ -214,8 +211,6 @@ def train(train_seqs: list[Sequence], config: TrainConfig, out: str | Path, *, v
     """Train and write the checkpoint to `out` after every epoch, and the curve of the run so far beside it
     (`<out stem>.curve.png`: every loss term per batch, validation t_rel / r_rel per epoch); returns the
     per-epoch history (each epoch's terms also per batch, under "batches")."""
-    from tqdm import tqdm
-
     config.validate()
     torch.manual_seed(config.seed)
     if config.threads:

@@ -50,7 +50,7 @@ class CameraModel:
 
     def render(self, stamp_ns: int, T_world_camera: np.ndarray, prims: Primitives, roads: Roads,
                rng: np.random.Generator) -> CameraFrame:
-        from super4dr_core.sim import _shade
+        from super4dr_core.sim import _shade  # deferred: numba kernels (compiled or loaded from the cache on first use)
 
         c = self.config
         hits = cast(T_world_camera, self.grid, prims, c.max_depth_m, dirs_sensor=self._dirs)

@@ -101,7 +101,7 @@ class Hits:
 def cast(T_world_sensor: np.ndarray, grid: PinholeGrid | SphericalGrid, prims: Primitives, t_max: float, *,
          dirs_sensor: np.ndarray | None = None, ground: bool = True) -> Hits:
     """Cast the grid's rays from the sensor pose into `prims` (+ the ground plane when `ground`)."""
-    from super4dr_core.sim import _raycast
+    from super4dr_core.sim import _raycast  # deferred: numba kernels (compiled or loaded from the cache on first use)
 
     R, o = T_world_sensor[:3, :3], T_world_sensor[:3, 3]
     d_sensor = grid.directions() if dirs_sensor is None else dirs_sensor

@@ -21,8 +21,24 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import yaml
+from tqdm import tqdm
 
+from msg_adapters import (
+    RosbagsFactory,
+    build_odometry,
+    build_tf_message,
+    intrinsics_to_camera_info,
+    numpy_to_image,
+    scan_to_pointcloud2,
+)
+from msg_adapters.image import CameraIntrinsics
+from super4dr_core import __version__
+from super4dr_core.config import to_dict
 from super4dr_core.errors import BagError
+from super4dr_core.io.bags import BagWriter
+from super4dr_core.io.ply import write_points_ply
+from super4dr_core.io.trajectory_files import write_tum
 from super4dr_core.sim.config import SimConfig
 from super4dr_core.sim.simulator import Simulator
 
@@ -57,23 +73,6 @@ def extrinsics_params(sim: Simulator) -> str:
 
 def record(config: SimConfig, out: str | Path, *, progress: bool = False) -> Recording:
     """Simulate `config` and write the recording folder `out` (which must not exist)."""
-    import yaml
-    from tqdm import tqdm
-
-    from msg_adapters import (
-        RosbagsFactory,
-        build_odometry,
-        build_tf_message,
-        intrinsics_to_camera_info,
-        numpy_to_image,
-        scan_to_pointcloud2,
-    )
-    from msg_adapters.image import CameraIntrinsics
-    from super4dr_core.config import to_dict
-    from super4dr_core.io.bags import BagWriter
-    from super4dr_core.io.trajectory_files import write_tum
-    from super4dr_core.io.ply import write_points_ply
-
     start = time.perf_counter()
     out = Path(out)
     if out.exists():
@@ -109,7 +108,6 @@ def record(config: SimConfig, out: str | Path, *, progress: bool = False) -> Rec
     write_points_ply(out / "reference_map.ply", reference)
     write_tum(gt, out / "ground_truth.tum")
     (out / "extrinsics.yaml").write_text(extrinsics_params(sim))
-    from super4dr_core import __version__
 
     meta = {"super4dr_version": __version__, "sim_version": SIM_VERSION, "config": to_dict(config)}
     (out / "simulation.yaml").write_text(yaml.safe_dump(meta, sort_keys=False))
@@ -123,9 +121,6 @@ def cached_recording(cache_dir: str | Path, config: SimConfig, *, progress: bool
     Keyed by scene, seed and a hash of the config and versions; written to a temporary folder and renamed, so an
     interrupted run never leaves a half recording behind.
     """
-    from super4dr_core import __version__
-    from super4dr_core.config import to_dict
-
     key = json.dumps({"v": __version__, "sim": SIM_VERSION, "config": to_dict(config)}, sort_keys=True)
     digest = hashlib.sha1(key.encode()).hexdigest()[:10]
     path = Path(cache_dir) / f"sim_{config.scene}_seed{config.seed}_{digest}"

@@ -8,7 +8,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from msg_adapters import RosbagsFactory, build_odometry, scan_to_pointcloud2
 from super4dr_core.geometry import invert, make_pose, transform_points
+from super4dr_core.io.bags import BagWriter
 from super4dr_core.types import RadarScan
 
 __all__ = ["record", "scans", "terrain", "trajectory", "world_points"]
@@ -103,9 +105,6 @@ def record(path, n: int = 200, *, seed: int = 0, with_rrv: bool = True, movers: 
            ) -> tuple[list[RadarScan], list[np.ndarray]]:
     """Write a rosbag2 MCAP with /radar/points (x, y, z[, v_r]) and /ground_truth/odom (odom -> radar);
     returns the scans and true poses written."""
-    from msg_adapters import RosbagsFactory, build_odometry, scan_to_pointcloud2
-    from super4dr_core.io.bags import BagWriter
-
     radar, truth = scans(n, seed=seed, with_rrv=with_rrv, movers=movers)
     with BagWriter(path) as writer:
         factory = RosbagsFactory(writer.typestore)

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import torch
 
-from super4dr_core.errors import ConfigError
 from super4dr_core.camera import Camera
+from super4dr_core.errors import ConfigError
 from super4dr_core.mapping.render.projection import Projected, project
 
 __all__ = ["BACKENDS", "Camera", "RenderOutput", "available_backends", "render"]
@@ -49,7 +49,7 @@ def available_backends() -> list[str]:
 
 def _gsplat_ok() -> bool:
     try:
-        import gsplat  # noqa: F401
+        import gsplat  # noqa: F401  # deferred: gsplat (optional, CUDA)
     except ImportError:
         return False
     return torch.cuda.is_available()
@@ -66,7 +66,7 @@ def render(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, opaci
     C = colors.shape[1]
     if backend == "gsplat":
         return _render_gsplat(means, quats, scales, opacities, colors, viewmat, K, W, H, background)
-    from super4dr_core.mapping.render.rasterize import rasterize_numba, rasterize_torch
+    from super4dr_core.mapping.render.rasterize import rasterize_numba, rasterize_torch  # deferred: torch
 
     proj = project(means, quats, scales, viewmat, K, W, H)
     idx = torch.nonzero(proj.valid).squeeze(1)
@@ -86,7 +86,7 @@ def _finish(image, alpha, C, background, radii, means2d, proj=None) -> RenderOut
 
 def _render_gsplat(means, quats, scales, opacities, colors, viewmat, K, W, H, background) -> RenderOutput:
     """gsplat's CUDA projection and rasterizer, with our camera-frame normals and depth as extra channels."""
-    import gsplat
+    import gsplat  # deferred: gsplat (optional, CUDA)
 
     proj = project(means, quats, scales, viewmat, K, W, H)
     feats = torch.cat([colors, proj.depths[:, None], proj.normals], 1)

@@ -37,7 +37,7 @@ def tile_extents(conics: torch.Tensor, opacities: torch.Tensor, radii: torch.Ten
 def bin_tiles(means2d: torch.Tensor, conics: torch.Tensor, opacities: torch.Tensor, radii: torch.Tensor,
               depths: torch.Tensor, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
     """Depth-sorted gaussian ids per TILE x TILE tile: (ids, offsets (tiles + 1,))."""
-    from super4dr_core.mapping.render import _kernels
+    from super4dr_core.mapping.render import _kernels  # deferred: torch
 
     tx, ty = _tiles(width, height)
     return _kernels.bin_gaussians(means2d.detach().cpu().numpy().astype(np.float64),
@@ -48,7 +48,7 @@ def bin_tiles(means2d: torch.Tensor, conics: torch.Tensor, opacities: torch.Tens
 class _NumbaRasterize(torch.autograd.Function):
     @staticmethod
     def forward(ctx, means2d, conics, opacities, features, gid, offsets, width, height):
-        from super4dr_core.mapping.render import _kernels
+        from super4dr_core.mapping.render import _kernels  # deferred: torch
 
         np_dtype = np.float64 if features.dtype == torch.float64 else np.float32
         arrays = [np.ascontiguousarray(t.detach().cpu().numpy(), dtype=np_dtype)
@@ -62,7 +62,7 @@ class _NumbaRasterize(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, grad_feat, grad_alpha):
-        from super4dr_core.mapping.render import _kernels
+        from super4dr_core.mapping.render import _kernels  # deferred: torch
 
         sorted_g, gid, offsets, width, height, final_t, last, n = ctx.saved
         gf = np.ascontiguousarray(grad_feat.detach().cpu().numpy(), dtype=sorted_g.dtype)
