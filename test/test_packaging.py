@@ -196,3 +196,13 @@ def test_function_level_imports_in_the_core_say_what_they_defer():
                 if not said:
                     missing.append(f"{path.relative_to(ROOT)}:{node.lineno}")
     assert not missing, f"function-level imports without a '# deferred: ...' reason: {sorted(set(missing))}"
+
+
+def test_readme_links_to_files_that_exist():
+    """The README is for users; the measurements live in docs/: every relative link in either resolves."""
+    import re
+
+    for doc in [ROOT / "README.md", *(ROOT / "docs").glob("*.md")]:
+        for target in re.findall(r"\]\(([^)#:]+)(?:#[^)]*)?\)", doc.read_text()):
+            assert (doc.parent / target).exists(), f"{doc.name} links to {target}, which is not there"
+    assert len((ROOT / "README.md").read_text().splitlines()) < 400  # a user's guide, not a lab notebook

@@ -160,7 +160,7 @@ class NetworkConfig:
     # height, pitch and roll weakly observed); those follow the prior and the heads' residual
     planar: bool = True
     # the Eq. 6 regression heads add a residual after the correspondence steps (always used when iterations is
-    # 0); off by default: on held-out VoD sequences their per-step noise made the rotation drift (see README)
+    # 0); off by default: on held-out VoD sequences their per-step noise made the rotation drift (see docs/odometry.md)
     residual_heads: bool = False
     # the target: the last `target_scans` scans, posed into the previous scan's frame and sampled (FPS) to
     # `target_points` (a scan-to-submap step; 1: the paper's scan-to-scan, the previous scan as it is)
