@@ -16,7 +16,7 @@ from super4dr_core.geometry import adjoint, invert, transform_points
 from super4dr_core.io.ply import write_points_ply
 from super4dr_core.io.trajectory_files import write_kitti, write_tum
 from super4dr_core.odometry.config import OdometryConfig
-from super4dr_core.odometry.estimator import OdometryStep, RadarOdometry, Status
+from super4dr_core.odometry.estimator import OdometryStep, RadarOdometry, Status, base_velocity, baseline_index
 from super4dr_core.types import RadarScan, Trajectory
 from super4dr_core.voxel_map import VoxelMap
 
@@ -161,22 +161,19 @@ class OdometryPipeline:
     def _doppler_in_base(self, step: OdometryStep) -> tuple[np.ndarray, np.ndarray] | None:
         """The step's Doppler velocity as the base frame's, in the base frame, with its covariance.
 
-        v_b = R v_r - w x t for a radar mounted at (R, t) in the base frame, w the base's rotation rate over the last
-        RATE_WINDOW_S (one step's rate is too noisy: 0.2 rad/s on the simulated street, 0.7 m/s at a 3.6 m lever
-        arm); with several radars the odometry has already done this per sensor."""
+        `base_velocity` of the radar's mount, with the base's rotation rate over the last RATE_WINDOW_S (one step's
+        rate is too noisy: 0.2 rad/s on the simulated street, 0.7 m/s at a 3.6 m lever arm); with several radars the
+        odometry has already done this per sensor."""
         ego = step.ego_velocity
         if ego is None or not ego.valid:
             return None
         if self.radars:
             return ego.velocity_mps.copy(), ego.covariance.copy()
-        R, t = self.T_base_radar[:3, :3], self.T_base_radar[:3, 3]
-        return R @ ego.velocity_mps - np.cross(self._rotation_rate(), t), R @ ego.covariance @ R.T
+        return base_velocity(ego.velocity_mps, ego.covariance, self.T_base_radar, self._rotation_rate())
 
     def _rotation_rate(self) -> np.ndarray:
         """The base's mean rotation rate (rad/s, base frame) over the last RATE_WINDOW_S of poses."""
-        j = len(self.stamps_ns) - 1
-        while j > 0 and (self.stamps_ns[-1] - self.stamps_ns[j]) * 1e-9 < self.RATE_WINDOW_S:
-            j -= 1
+        j = baseline_index(self.stamps_ns, self.stamps_ns[-1], self.RATE_WINDOW_S)
         span = (self.stamps_ns[-1] - self.stamps_ns[j]) * 1e-9
         if span <= 0:
             return np.zeros(3)

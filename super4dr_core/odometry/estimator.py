@@ -31,6 +31,22 @@ from super4dr_core.types import RadarScan
 VELOCITY_BASELINE_S = 0.05  # the motion model's velocity is measured over at least this long (one radar: one scan)
 
 
+def baseline_index(stamps_ns: list[int], stamp_ns: int, window_s: float) -> int:
+    """The index of the newest of `stamps_ns` at least `window_s` before `stamp_ns` (0 when none is)."""
+    j = len(stamps_ns) - 1
+    while j > 0 and stamp_ns - stamps_ns[j] < window_s * 1e9:
+        j -= 1
+    return j
+
+
+def base_velocity(v_sensor: np.ndarray, cov_sensor: np.ndarray, T_base_sensor: np.ndarray, omega_base: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """A mounted sensor's velocity (its frame) as the base's, in the base frame, and its covariance:
+    v_b = R v_s - w x t, for the mount (R, t) and the base's rotation rate w."""
+    R, t = T_base_sensor[:3, :3], T_base_sensor[:3, 3]
+    return R @ v_sensor - np.cross(omega_base, t), R @ cov_sensor @ R.T
+
+
 def covariance_floor() -> np.ndarray:
     """The covariance of the first pose, the origin of odom by definition: (1 mm)^2 and (1 mrad)^2, so that every
     published covariance is positive definite (an all-zero one reads as a perfect pose to a filter)."""
@@ -125,11 +141,6 @@ class RadarOdometry:
     def last_pose(self) -> np.ndarray:
         return self.poses[-1] if self.poses else np.eye(4)
 
-    @property
-    def angular_velocity(self) -> np.ndarray:
-        """The motion model's rotation rate (3,), rad/s, in the odometry's frame (the radar's, or the base's)."""
-        return self._velocity_twist[3:].copy()
-
     def _predict(self, stamp_ns: int) -> tuple[np.ndarray, float]:
         dt = (stamp_ns - self.stamps_ns[-1]) * 1e-9 if self.stamps_ns else 0.0
         return se3_exp(self._velocity_twist * dt), dt
@@ -150,9 +161,7 @@ class RadarOdometry:
         if self.poses and dt > 0:
             # over at least VELOCITY_BASELINE_S: several radars interleave their scans a few ms apart, and the
             # error of a registered pose divided by such a dt made the constant-velocity guess diverge
-            j = len(self.stamps_ns) - 1
-            while j > 0 and step.stamp_ns - self.stamps_ns[j] < VELOCITY_BASELINE_S * 1e9:
-                j -= 1
+            j = baseline_index(self.stamps_ns, step.stamp_ns, VELOCITY_BASELINE_S)
             span = (step.stamp_ns - self.stamps_ns[j]) * 1e-9
             if span > 0:
                 self._velocity_twist = se3_log(invert(self.poses[j]) @ step.T_odom_radar) / span
@@ -246,11 +255,9 @@ class RadarOdometry:
         return self._step_covariance(self.config.registration.motion_model_std, max(dt, 0.1))
 
     def _velocity_in_base(self, ego: EgoVelocity, T_base_sensor: np.ndarray) -> EgoVelocity:
-        """A mounted sensor's velocity (its frame) as the base's: v_b = R v_s - w x t, w the motion model's."""
-        R, t = T_base_sensor[:3, :3], T_base_sensor[:3, 3]
-        omega = self.angular_velocity
-        return replace(ego, velocity_mps=R @ ego.velocity_mps - np.cross(omega, t),
-                       covariance=R @ ego.covariance @ R.T)
+        """A mounted sensor's velocity as the base's (`base_velocity`), w the motion model's rotation rate."""
+        v, cov = base_velocity(ego.velocity_mps, ego.covariance, T_base_sensor, self._velocity_twist[3:])
+        return replace(ego, velocity_mps=v, covariance=cov)
 
     def register_scan(self, scan: RadarScan, T_base_sensor: np.ndarray | None = None, sensor: int = 0
                       ) -> np.ndarray:
