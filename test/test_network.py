@@ -223,6 +223,27 @@ def test_knn_and_fps_kernels_match_their_references():
     assert np.array_equal(fast, slow) and len(set(fast.tolist())) == 64
 
 
+def test_dbscan_labels_equal_scikit_learns(vod_bag):
+    """The network's clustering (scipy pairs + connected components) gives scikit-learn's DBSCAN labels, label
+    for label, on real VoD scans and on random clouds of every density (border points included)."""
+    from sklearn.cluster import DBSCAN
+
+    from super4dr_core.io.bags import BagReader
+    from super4dr_core.odometry.scans import dbscan_labels
+
+    with BagReader(vod_bag) as bag:
+        clouds = [s.xyz.astype(np.float64) for s, _ in zip(bag.radar_scans("/radar/points"), range(60))]
+    rng = np.random.default_rng(0)
+    clouds += [rng.normal(0, rng.uniform(0.3, 6), (rng.integers(1, 400), 3)) for _ in range(200)]
+    clusters = 0
+    for xyz in clouds:
+        for eps, min_samples in ((3.0, 3), (1.0, 5)):
+            ours = dbscan_labels(xyz, eps, min_samples)
+            assert np.array_equal(ours, DBSCAN(eps=eps, min_samples=min_samples).fit_predict(xyz))
+            clusters += ours.max() + 1
+    assert clusters > 1000 and len(dbscan_labels(np.zeros((0, 3)), 3.0, 3)) == 0
+
+
 def test_importing_the_core_does_not_import_torch():
     code = "import sys, super4dr_core.odometry, super4dr_core.pipeline; print('torch' in sys.modules)"
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

@@ -64,7 +64,7 @@ class LearnedMotion:
 
         torch = self._torch
         T = np.eye(4)
-        with torch.no_grad():
+        with torch.inference_mode():
             if not self._history:  # the first scan: only encoded, for the next step's target
                 self._history.append((cur, T, self.net.encode(*batch_scans([cur]))[:2]))
                 return T

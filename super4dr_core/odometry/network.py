@@ -42,12 +42,10 @@ def gather_encodings(encodings: list[tuple[torch.Tensor, torch.Tensor | None]], 
     """The target's (F, H) from its scans' own encodings ((B, N_j, C) each, oldest first) and the target points'
     indices (B, T) into their concatenation (`build_target`). Each scan is encoded once, in its own frame: the
     encoding is translation-invariant and changes little under the few degrees between nearby scans."""
-    f = torch.cat([e[0] for e in encodings], 1)
-    f = torch.gather(f, 1, idx.unsqueeze(-1).expand(-1, -1, f.shape[-1]))
+    f = gather(torch.cat([e[0] for e in encodings], 1), idx.unsqueeze(-1)).squeeze(2)
     if encodings[0][1] is None:
         return f, None
-    h = torch.cat([e[1] for e in encodings], 1)
-    return f, torch.gather(h, 1, idx.unsqueeze(-1).expand(-1, -1, h.shape[-1]))
+    return f, gather(torch.cat([e[1] for e in encodings], 1), idx.unsqueeze(-1)).squeeze(2)
 
 
 def batch_scans(scans: list[PreparedScan], device: torch.device | str = "cpu"
@@ -73,10 +71,12 @@ def knn(query: torch.Tensor, ref: torch.Tensor, k: int) -> torch.Tensor:
 
 
 def gather(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-    """x (B, N, C), idx (B, M, K) -> (B, M, K, C)."""
+    """x (B, N, C), idx (B, M, K) -> (B, M, K, C) (rows by index_select over the flattened batch: on the CPU
+    several times faster than torch.gather with an expanded index)."""
     B, M, K = idx.shape
-    flat = idx.reshape(B, M * K)
-    return torch.gather(x, 1, flat.unsqueeze(-1).expand(-1, -1, x.shape[-1])).reshape(B, M, K, x.shape[-1])
+    N = x.shape[1]
+    flat = (idx + (torch.arange(B, device=idx.device) * N).view(B, 1, 1)).reshape(-1)
+    return x.reshape(B * N, -1).index_select(0, flat).reshape(B, M, K, x.shape[-1])
 
 
 def mlp(sizes: list[int], last_act: bool = True) -> nn.Sequential:
@@ -99,7 +99,7 @@ class SetConv(nn.Module):
     def forward(self, xyz: torch.Tensor, feats: torch.Tensor, nbr: torch.Tensor) -> torch.Tensor:
         rel = gather(xyz, nbr) - xyz.unsqueeze(2)
         f = gather(feats, nbr) if feats.shape[-1] else rel[..., :0]
-        return self.mlp(torch.cat([f, rel], -1)).max(dim=2).values
+        return self.mlp(torch.cat([f, rel], -1)).amax(dim=2)
 
 
 def scatter_mean(x: torch.Tensor, labels: torch.Tensor, n_clusters: int) -> torch.Tensor:
@@ -123,7 +123,7 @@ class ClusterFeatureGenerator(nn.Module):
         n_clusters = int(labels.max().item()) + 1
         cluster = self.convs(torch.cat([scatter_mean(feats, labels, n_clusters),
                                         scatter_mean(xyz, labels, n_clusters)], -1))
-        return torch.gather(cluster, 1, labels.unsqueeze(-1).expand(-1, -1, cluster.shape[-1]))
+        return gather(cluster, labels.unsqueeze(-1)).squeeze(2)
 
 
 class CostVolume(nn.Module):
@@ -141,22 +141,35 @@ class CostVolume(nn.Module):
         # match logits start as a soft nearest neighbour, -d^2 / (2 sigma^2), sigma = 0.3 m (learned)
         self.log_sigma = nn.Parameter(torch.tensor(float(np.log(0.3))))
 
-    def forward(self, xs, fs, hs, xt, ft, ht, nbr_s) -> tuple[torch.Tensor, ...]:
-        """nbr_s (B, N, k_patch): each source point's source neighbours (rigid motion keeps them). Returns (patch
-        costs (B, N, C), match logits (B, N, K), target neighbour indices (B, N, K), squared distance to the
-        nearest target point (B, N))."""
+    def project(self, fs, hs, ft, ht) -> tuple[torch.Tensor, torch.Tensor]:
+        """The first cost layer's terms of the source and target points ((B, N, C), (B, T, C)): that layer is
+        linear in the concatenation (f_i, f_j, h_i, h_j, x_i - x_j), so its per-point parts are computed once per
+        point, not once per pair, and serve every iteration (same parameters and result as applying it to the
+        concatenation)."""
+        first = self.cost[0]
+        c_feat, c_cluster = fs.shape[-1], 0 if hs is None else hs.shape[-1]
+        w_fs, w_ft, w_hs, w_ht, _ = first.weight.split([c_feat, c_feat, c_cluster, c_cluster, 3], dim=1)
+        a_s, a_t = fs @ w_fs.T + first.bias, ft @ w_ft.T
+        if hs is not None:
+            a_s, a_t = a_s + hs @ w_hs.T, a_t + ht @ w_ht.T
+        return a_s, a_t
+
+    def forward(self, xs, xt, projected, nbr_s) -> tuple[torch.Tensor, ...]:
+        """projected: `project`'s per-point terms; nbr_s (B, N, k_patch): each source point's source neighbours
+        (rigid motion keeps them). Returns (patch costs (B, N, C), match logits (B, N, K), target neighbour
+        indices (B, N, K), squared distance to the nearest target point (B, N))."""
+        a_s, a_t = projected
         nbr_t = knn(xs, xt, self.k_cost)  # (B, N, K) target neighbours of each source point
         rel = xs.unsqueeze(2) - gather(xt, nbr_t)
-        parts = [fs.unsqueeze(2).expand(-1, -1, nbr_t.shape[-1], -1), gather(ft, nbr_t)]
-        if hs is not None:
-            parts += [hs.unsqueeze(2).expand(-1, -1, nbr_t.shape[-1], -1), gather(ht, nbr_t)]
-        cost = self.cost(torch.cat(parts + [rel], -1))  # (B, N, K, C)
+        w_rel = self.cost[0].weight[:, -3:]
+        hidden = a_s.unsqueeze(2) + gather(a_t, nbr_t) + rel @ w_rel.T
+        cost = self.cost[1:](hidden)  # (B, N, K, C): the rest of the cost MLP
         point_cost = (torch.softmax(self.w_cost(rel), dim=2) * cost).sum(2)  # point-to-patch
         rel_s = gather(xs, nbr_s) - xs.unsqueeze(2)
         patch = (torch.softmax(self.w_patch(rel_s), dim=2) * gather(point_cost, nbr_s)).sum(2)  # patch-to-patch
         d2 = rel.square().sum(-1)  # (B, N, K)
         proximity = -d2 / (2 * torch.exp(2 * self.log_sigma))
-        return patch, proximity + self.match(cost).squeeze(-1), nbr_t, d2.min(-1).values
+        return patch, proximity + self.match(cost).squeeze(-1), nbr_t, d2.amin(-1)
 
 
 def quat_to_rotmat(q: torch.Tensor) -> torch.Tensor:
@@ -259,9 +272,10 @@ class RadarOdometryNet(nn.Module):
         fs, hs, patch = source_encoding if source_encoding is not None else self.encode(xs, fs_in, ls)
         ft, ht = target_encoding if target_encoding is not None else self.encode(xt, ft_in, lt)[:2]
         state = hidden.unsqueeze(1).expand(-1, xs.shape[1], -1)
+        projected = self.cost.project(fs, hs, ft, ht)
         for _ in range(max(c.iterations, 1)):
             moved = transform(R, t, xs)
-            motion, logits, nbr, d2 = self.cost(moved, fs, hs, xt, ft, ht, patch)
+            motion, logits, nbr, d2 = self.cost(moved, xt, projected, patch)
             # Eq. 5 with the GRU state of the sequence as context, plus a prior that starts the confidence like a
             # trimmed ICP (far from any target point: low)
             prior_logit = -d2 / (2 * torch.exp(2 * self.log_sigma_confidence))
@@ -273,7 +287,7 @@ class RadarOdometryNet(nn.Module):
             matched = (torch.softmax(logits, dim=-1).unsqueeze(-1) * gather(xt, nbr)).sum(2)
             dR, dt = (planar_kabsch if c.planar else weighted_kabsch)(moved, matched, weights)
             R, t = dR @ R, (dR @ t.unsqueeze(-1)).squeeze(-1) + dt
-        hidden = self.gru(motion.max(dim=1).values, hidden)  # max-pooled global motion feature, over time
+        hidden = self.gru(motion.amax(dim=1), hidden)  # max-pooled global motion feature, over time
         if c.residual_heads or c.iterations == 0:
             # Eq. 6 heads on sum_i W_i M_hat_i: a residual motion about the centre after the correspondence steps
             m_hat = torch.cat([motion, hidden.unsqueeze(1).expand_as(motion)], -1)

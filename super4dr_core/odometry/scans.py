@@ -6,12 +6,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from super4dr_core.geometry import invert
 from super4dr_core.odometry.config import NetworkConfig
 from super4dr_core.odometry.doppler import estimate_ego_velocity
 
-__all__ = ["PreparedScan", "build_target", "farthest_point_sampling", "point_features", "prepare_scan"]
+__all__ = ["PreparedScan", "build_target", "dbscan_labels", "farthest_point_sampling", "point_features", "prepare_scan"]
 
 
 @dataclass
@@ -52,6 +55,43 @@ def farthest_point_sampling(xyz: np.ndarray, n: int, rng: np.random.Generator, b
     return chosen
 
 
+def dbscan_labels(xyz: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
+    """DBSCAN cluster labels (N,), -1 for noise: the same labels as scikit-learn's `DBSCAN(eps,
+    min_samples).fit_predict` (a test holds them equal), from scipy's cKDTree pairs within eps and the connected
+    components of the core points, in a fraction of its time on a few hundred points (its per-call validation
+    cost about 1.5 ms per scan). A core point has at least min_samples points within eps, itself included;
+    clusters are numbered by their lowest core point (sklearn's seed order), and a border point joins the first
+    of them that reaches it."""
+    n = len(xyz)
+    labels = np.full(n, -1, np.int64)
+    if n == 0:
+        return labels
+    pairs = cKDTree(xyz).query_pairs(eps, output_type="ndarray")
+    core = np.bincount(pairs.ravel(), minlength=n) + 1 >= min_samples
+    cores = np.flatnonzero(core)
+    if len(cores) == 0:
+        return labels
+    linked = pairs[core[pairs[:, 0]] & core[pairs[:, 1]]]
+    rank_of = np.full(n, -1, np.int64)
+    rank_of[cores] = np.arange(len(cores))
+    m = len(cores)
+    graph = coo_matrix((np.ones(len(linked)), (rank_of[linked[:, 0]], rank_of[linked[:, 1]])), shape=(m, m))
+    _, component = connected_components(graph, directed=False)
+    first = np.full(component.max() + 1, n)
+    np.minimum.at(first, component, cores)  # each component's lowest core point (cores ascend: its first)
+    order = np.empty(len(first), np.int64)
+    order[np.argsort(first)] = np.arange(len(first))
+    labels[cores] = order[component]
+    both = np.concatenate([pairs, pairs[:, ::-1]])
+    border = both[~core[both[:, 0]] & core[both[:, 1]]]  # (border point, core neighbour)
+    if len(border):
+        best = np.full(n, n, np.int64)
+        np.minimum.at(best, border[:, 0], labels[border[:, 1]])
+        reached = best < n
+        labels[reached] = best[reached]
+    return labels
+
+
 def point_features(xyz: np.ndarray, rrv: np.ndarray | None, rcs: np.ndarray | None) -> np.ndarray:
     """(N, 2) features of the points no registration uses: each point's Doppler residual against the scan's ego
     velocity (RANSAC over the scan: a static point's radial velocity is -u . v; movers, ghosts and clutter
@@ -73,8 +113,6 @@ def prepare_scan(xyz: np.ndarray, rrv: np.ndarray | None, rcs: np.ndarray | None
                  rng: np.random.Generator, stamp_ns: int = 0) -> PreparedScan:
     """Height filter, DBSCAN cluster labels on the raw points, FPS to config.n_points; with
     `config.use_features`, `point_features` (Doppler residual, RCS)."""
-    from sklearn.cluster import DBSCAN  # deferred: scikit-learn
-
     keep = (xyz[:, 2] >= config.min_height_m) & (xyz[:, 2] <= config.max_height_m)
     pts = np.asarray(xyz[keep], dtype=np.float64)
     kept = np.flatnonzero(keep)
@@ -85,7 +123,7 @@ def prepare_scan(xyz: np.ndarray, rrv: np.ndarray | None, rcs: np.ndarray | None
                                None if rcs is None else np.asarray(rcs)[kept]) if keep.any() else np.zeros((1, 2))
     else:
         feats = np.zeros((len(pts), 0))
-    labels = DBSCAN(eps=config.dbscan_eps_m, min_samples=config.dbscan_min_samples).fit_predict(pts)
+    labels = dbscan_labels(pts, config.dbscan_eps_m, config.dbscan_min_samples)
     noise = labels < 0
     labels[noise] = labels.max(initial=-1) + 1 + np.arange(np.count_nonzero(noise))
     idx = farthest_point_sampling(pts, config.n_points, rng)
