@@ -117,8 +117,10 @@ def test_reset_clears_state():
 
 
 def test_motion_prior_holds_height_under_a_narrow_vertical_field_of_view():
-    """Simulated street, 15 s: without the prior the height drifts metres (measured 5.8 m at the end, t_rel
-    0.065); with it the height stays within 1 m and t_rel drops (measured 0.05 m, 0.027)."""
+    """Simulated street, 15 s, seed 0: without the prior the height drifts metres (measured 6.7 m at most, t_rel
+    0.065); with it the height stays within 1 m (0.97 m, t_rel 0.027). Not general: on seeds 1-3 the height drifts
+    4-11 m with the prior too (max errors 5.6 / 11.1 / 4.2 m with it, 4.7 / 8.8 / 5.5 without): the radar's
+    narrow elevation leaves the pitch drifting, and the height follows it (an open weakness, not solved here)."""
     from super4dr_core.config import from_dict
     from super4dr_core.pipeline import OdometryPipeline, PipelineConfig
     from super4dr_core.sim.config import SimConfig

@@ -58,20 +58,17 @@ def estimate_ego_velocity(xyz: np.ndarray, rrv: np.ndarray, config: DopplerConfi
         return EgoVelocity(np.zeros(3), np.zeros(n, bool), np.inf, False, f"only {np.count_nonzero(ok)} points")
     rng = np.random.default_rng(cfg.seed)
     idx_ok = np.flatnonzero(ok)
-    best, best_count = None, -1
     # hypotheses are scored on at most RANSAC_SCORE_POINTS points (dense radars: 20,000-point scans); the
-    # refinement below uses them all
+    # refinement below uses them all. The minimal sets are solved and scored all at once.
     score = idx_ok if len(idx_ok) <= RANSAC_SCORE_POINTS else rng.choice(idx_ok, RANSAC_SCORE_POINTS, replace=False)
-    A_score, b_score = A[score], b[score]
-    for _ in range(cfg.ransac_iterations):
-        sample = rng.choice(idx_ok, size=dims, replace=False)
-        As = A[sample]
-        if abs(np.linalg.det(As)) < 1e-6:
-            continue
-        v = np.linalg.solve(As, b[sample])
-        count = np.count_nonzero(np.abs(A_score @ v - b_score) < cfg.inlier_threshold_mps)
-        if count > best_count:
-            best, best_count = v, count
+    samples = np.array([rng.choice(idx_ok, size=dims, replace=False) for _ in range(cfg.ransac_iterations)])
+    As = A[samples]  # (iterations, dims, dims)
+    solvable = np.abs(np.linalg.det(As)) >= 1e-6
+    best = None
+    if solvable.any():
+        V = np.linalg.solve(As[solvable], b[samples[solvable]][..., None])[..., 0]  # (hypotheses, dims)
+        counts = np.count_nonzero(np.abs(A[score] @ V.T - b[score, None]) < cfg.inlier_threshold_mps, axis=0)
+        best = V[int(np.argmax(counts))]  # the first of the best
     if best is None:
         v, *_ = np.linalg.lstsq(A[ok], b[ok], rcond=None)
         best = v
