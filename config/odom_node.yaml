@@ -9,7 +9,7 @@ super4dr_odometry:
       min_height_m: -3.0          # paper Sec. V: keep points within [-3, 3] m
       max_height_m: 3.0
       min_points: 10              # sparser scans are skipped; the motion model carries the pose
-      max_points: 1500            # dense radars: voxel-subsampled to this many for registration and map (0: off)
+      max_points: 1000            # dense radars: voxel-subsampled to this many for registration and map (0: off)
     registration:
       max_iterations: 10          # accuracy is flat beyond ~6 on VoD; each costs a NN search
       convergence_m: 0.01

@@ -36,8 +36,9 @@ def test_point_budget_passes_small_scans_and_fits_large_ones():
 
 def test_dense_scans_are_tracked_within_the_budget():
     """12 s of the simulated street with 5,000 points per scan (x y z v_r rcs), geometric estimator: the default
-    budget (1500 points) tracks as well as all the points (measured t_rel 0.0126 / r_rel 0.063 against 0.0122 /
-    0.063 with all of them) in about half the time per scan (`bench/bench_dense.py`)."""
+    budget (1000 points) tracks as well as all the points (measured t_rel 0.0051 / r_rel 0.031 against 0.0122 /
+    0.063 with all of them; with 1500 points 0.0126 / 0.063) in a fraction of the time per scan
+    (`bench/bench_dense.py`)."""
     from super4dr_core.sim.config import SimConfig
     from super4dr_core.sim.simulator import Simulator
 
@@ -48,7 +49,7 @@ def test_dense_scans_are_tracked_within_the_budget():
     T = [sim.T_world_base(t) @ sim.T_base_radar for t in sim.radar_times]
     gt = Trajectory(sim.radar_stamps_ns, np.stack([invert(T[0]) @ p for p in T]))
     metrics = {}
-    for max_points in (1500, 0):
+    for max_points in (1000, 0):
         odo = RadarOdometry(from_dict(OdometryConfig, {"preprocess": {"max_points": max_points}}))
         poses, used = [], []
         for s in scans:
@@ -59,7 +60,7 @@ def test_dense_scans_are_tracked_within_the_budget():
         else:
             assert min(used) > 1500
         metrics[max_points] = evaluate_odometry(gt, Trajectory(gt.stamps_ns, np.stack(poses)))
-    budget, full = metrics[1500], metrics[0]
+    budget, full = metrics[1000], metrics[0]
     assert budget.t_rel < 1.3 * full.t_rel + 0.003 and budget.r_rel < 1.3 * full.r_rel + 0.01, metrics
     assert budget.t_rel < 0.03, metrics
 

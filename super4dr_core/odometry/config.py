@@ -21,7 +21,7 @@ class PreprocessConfig:
     # dense radars: a scan with more points (after the filters and the Doppler mover check) is voxel-subsampled
     # to at most this many for registration and the local map (0: no budget). VoD's scans (at most 522 points)
     # pass unchanged; 5,000-point scans cost about 4x less.
-    max_points: int = bounded(1500, 0)
+    max_points: int = bounded(1000, 0)
 
     def validate(self) -> None:
         if not 0 <= self.min_range_m < self.max_range_m:
