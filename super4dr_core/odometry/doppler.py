@@ -58,33 +58,33 @@ def estimate_ego_velocity(xyz: np.ndarray, rrv: np.ndarray, config: DopplerConfi
         return EgoVelocity(np.zeros(3), np.zeros(n, bool), np.inf, False, f"only {np.count_nonzero(ok)} points")
     rng = np.random.default_rng(cfg.seed)
     idx_ok = np.flatnonzero(ok)
-    # hypotheses are scored on at most RANSAC_SCORE_POINTS points (dense radars: 20,000-point scans); the
-    # refinement below uses them all. The minimal sets are solved and scored all at once.
-    score = idx_ok if len(idx_ok) <= RANSAC_SCORE_POINTS else rng.choice(idx_ok, RANSAC_SCORE_POINTS, replace=False)
+    # dense radars (20,000-point scans): the hypotheses are scored and the velocity refined on at most
+    # RANSAC_SCORE_POINTS of the points (all of them below that), the inlier mask is of every point. The minimal
+    # sets are solved and scored all at once.
+    fit = idx_ok if len(idx_ok) <= RANSAC_SCORE_POINTS else rng.choice(idx_ok, RANSAC_SCORE_POINTS, replace=False)
+    A_fit, b_fit = A[fit], b[fit]
     samples = np.array([rng.choice(idx_ok, size=dims, replace=False) for _ in range(cfg.ransac_iterations)])
     As = A[samples]  # (iterations, dims, dims)
     solvable = np.abs(np.linalg.det(As)) >= 1e-6
-    best = None
     if solvable.any():
         V = np.linalg.solve(As[solvable], b[samples[solvable]][..., None])[..., 0]  # (hypotheses, dims)
-        counts = np.count_nonzero(np.abs(A[score] @ V.T - b[score, None]) < cfg.inlier_threshold_mps, axis=0)
-        best = V[int(np.argmax(counts))]  # the first of the best
-    if best is None:
-        v, *_ = np.linalg.lstsq(A[ok], b[ok], rcond=None)
-        best = v
-    inliers = ok & (np.abs(A @ best - b) < cfg.inlier_threshold_mps)
-    v = best
+        counts = np.count_nonzero(np.abs(A_fit @ V.T - b_fit[:, None]) < cfg.inlier_threshold_mps, axis=0)
+        v = V[int(np.argmax(counts))]  # the first of the best
+    else:
+        v, *_ = np.linalg.lstsq(A_fit, b_fit, rcond=None)
+    agree = np.abs(A_fit @ v - b_fit) < cfg.inlier_threshold_mps
     for _ in range(5):
-        if np.count_nonzero(inliers) < dims:
+        if np.count_nonzero(agree) < dims:
             break
-        r = A[inliers] @ v - b[inliers]
+        r = A_fit[agree] @ v - b_fit[agree]
         scale = cfg.inlier_threshold_mps / 2
         w = np.where(np.abs(r) <= scale, 1.0, scale / np.maximum(np.abs(r), 1e-12))
         sw = np.sqrt(w)
-        v, *_ = np.linalg.lstsq(A[inliers] * sw[:, None], b[inliers] * sw, rcond=None)
-        inliers = ok & (np.abs(A @ v - b) < cfg.inlier_threshold_mps)
-    n_in = int(np.count_nonzero(inliers))
-    rms = float(np.sqrt(np.mean((A[inliers] @ v - b[inliers]) ** 2))) if n_in else np.inf
+        v, *_ = np.linalg.lstsq(A_fit[agree] * sw[:, None], b_fit[agree] * sw, rcond=None)
+        agree = np.abs(A_fit @ v - b_fit) < cfg.inlier_threshold_mps
+    inliers = ok & (np.abs(A @ v - b) < cfg.inlier_threshold_mps)
+    n_in, n_fit = int(np.count_nonzero(inliers)), int(np.count_nonzero(agree))
+    rms = float(np.sqrt(np.mean((A_fit[agree] @ v - b_fit[agree]) ** 2))) if n_fit else np.inf
     reason = ""
     if n_in < cfg.min_inliers:
         reason = f"{n_in} inliers < {cfg.min_inliers}"
@@ -94,12 +94,12 @@ def estimate_ego_velocity(xyz: np.ndarray, rrv: np.ndarray, config: DopplerConfi
         reason = f"residual {rms:.3f} m/s > {cfg.max_residual_rms_mps}"
     else:
         # Directions must span the horizontal plane; the narrow elevation of radars leaves v_z weak but usable.
-        sv = np.linalg.svd(A[inliers][:, :2], compute_uv=False)
-        if sv[-1] < 1e-3 * max(sv[0], 1e-12) or sv[-1] ** 2 < 1e-3 * n_in:
+        sv = np.linalg.svd(A_fit[agree][:, :2], compute_uv=False)
+        if sv[-1] < 1e-3 * max(sv[0], 1e-12) or sv[-1] ** 2 < 1e-3 * n_fit:
             reason = "point directions do not constrain the horizontal velocity"
     cov = np.eye(3) * 1e6
-    if n_in > dims:
-        Ai = A[inliers]
+    if n_fit > dims:  # of the points the velocity was fitted to
+        Ai = A_fit[agree]
         sigma2 = max(rms**2, (cfg.inlier_threshold_mps / 4) ** 2)
         try:
             cov[:dims, :dims] = sigma2 * np.linalg.inv(Ai.T @ Ai)
