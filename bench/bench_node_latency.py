@@ -1,7 +1,7 @@
 """Benchmark: odom_node latency (PointCloud2 publish -> Odometry receive) at 15 Hz, across processes, loopback DDS.
 
     python bench/bench_node_latency.py [--bag ../shared/data/vod_radar_xyz/vod_delft_24] [--count 300]
-                                       [--points N] [--rate 15] [--qos sensor_data|reliable]
+                                       [--points N] [--rate 15] [--qos sensor_data|reliable] [--model CKPT]
 Without the bag, or with --points (dense radar: N points per scan, x y z v_r rcs), the scans come from the
 simulated street (super4dr_core.sim).
 """
@@ -31,10 +31,9 @@ def load_scans(bag: Path | None, points: int = 0):
 
         with BagReader(bag) as b:
             return list(b.radar_scans("/radar/points")), str(bag)
+    from super4dr_core.config import from_dict
     from super4dr_core.sim.config import SimConfig
     from super4dr_core.sim.simulator import Simulator
-
-    from super4dr_core.config import from_dict
 
     radar = {"points_per_scan": points} if points else {}
     sim = Simulator(from_dict(SimConfig, {"scene": "street", "seconds": 20.0, "radar": radar}))
@@ -49,6 +48,7 @@ def main() -> int:
     ap.add_argument("--rate", type=float, default=15.0)
     ap.add_argument("--points", type=int, default=0, help="simulated dense scans of this many points")
     ap.add_argument("--qos", choices=["sensor_data", "reliable"], default="sensor_data")
+    ap.add_argument("--model", default="", help="checkpoint for the learned mode (model.path; default geometric)")
     ap.add_argument("--out", type=Path, default=Path("out/bench/node_latency.json"))
     args = ap.parse_args()
 
@@ -66,7 +66,7 @@ def main() -> int:
     log = args.out.with_suffix(".node.log")
     node_proc = start([os.environ.get("BENCH_NODE", str(Path(sys.prefix) / "bin" / "odom_node")), "--ros-args", "-p",
                        "map.publish_period_s:=" + os.environ.get("BENCH_MAP_PERIOD", "1.0"), "-p",
-                       f"input.qos:={args.qos}"], log)
+                       f"input.qos:={args.qos}"] + (["-p", f"model.path:={args.model}"] if args.model else []), log)
     wait_ready(node_proc, log, "odom_node")
     rclpy.init()
     node = rclpy.create_node("super4dr_latency_bench")
@@ -106,10 +106,11 @@ def main() -> int:
         rclpy.try_shutdown()
         stop(node_proc)
     lat = np.asarray(latency_ms)
-    result = {"source": source, "rate_hz": args.rate, "sent": args.count, "received": int(lat.size),
+    result = {"source": source, "mode": "learned" if args.model else "geometric", "rate_hz": args.rate,
+              "sent": args.count, "received": int(lat.size),
               "p50_ms": float(np.percentile(lat, 50)) if lat.size else None,
               "p99_ms": float(np.percentile(lat, 99)) if lat.size else None}
-    print(f"node latency at {args.rate:.0f} Hz ({source}): received {lat.size}/{args.count}, "
+    print(f"node latency at {args.rate:.0f} Hz ({source}, {result['mode']}): received {lat.size}/{args.count}, "
           f"p50 {result['p50_ms']:.2f} ms, p99 {result['p99_ms']:.2f} ms")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2))
