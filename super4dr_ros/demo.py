@@ -279,15 +279,14 @@ def _maps(out: Path, bag: Path, dense: np.ndarray | None, mapping: bool, T_odom_
     odometry frame (the reference moved there by the trajectory alignment)."""
     from super4dr_core.eval.maps import crop_to_views, evaluate_maps_in_views
     from super4dr_core.geometry import transform_points
-    from super4dr_core.io.ply import read_points_colors_ply, read_points_ply
+    from super4dr_core.io.ply import read_points_colors_ply, read_points_ply, read_reference_map
     from super4dr_core.mapping.spool import KeyframeSpool
 
     maps: dict = {}
     metrics: dict = {}
     raw = read_points_ply(out / "map.ply") if (out / "map.ply").exists() else np.zeros((0, 3))
     maps["radar map (odom_node)"] = (raw, None)
-    ref_path = bag / "reference_map.ply" if bag.is_dir() else None
-    reference = read_points_ply(ref_path) if ref_path is not None and ref_path.exists() else None
+    reference = read_reference_map(bag) if bag.is_dir() else None
     if reference is not None:
         reference = transform_points(T_odom_world, reference)
     jobs = sorted((out / "maps").glob("job_*")) if mapping else []

@@ -68,7 +68,6 @@ class MapOptimizerNode(Node):
         self.gatherer = KeyframeGatherer(self.spool, c.keyframes, c.extrinsics.T_base_radar(),
                                          c.extrinsics.T_radar_camera())
         self.intrinsics = None
-        self._pending_image: tuple[int, np.ndarray] | None = None  # an image before the first camera_info
         self.job: MapJob | None = None
         self._published_job: str | None = None
         self._jobs_started = self._existing_jobs()
@@ -112,9 +111,8 @@ class MapOptimizerNode(Node):
             self.intrinsics = camera_info_to_intrinsics(msg)
             self.get_logger().info(f"camera {self.intrinsics.width}x{self.intrinsics.height}, "
                                    f"fx {self.intrinsics.fx:.1f}")
-            if self._pending_image is not None:  # the image that came just before it
-                self._add_image(*self._pending_image)
-                self._pending_image = None
+            i = self.intrinsics
+            self._guard(self.gatherer.set_camera, i.K, i.width, i.height)  # adds an image that came before it
 
     def on_image(self, msg: Image) -> None:
         self._add_image(stamp_to_ns(msg.header.stamp), image_to_rgb(msg))
@@ -124,21 +122,18 @@ class MapOptimizerNode(Node):
 
     def _add_image(self, stamp_ns: int, image: np.ndarray) -> None:
         self._last_input = time.monotonic()
-        if self.intrinsics is None:  # the image cannot be posed yet: the last one waits for camera_info
-            self._pending_image = (stamp_ns, image)
-            return
-        i = self.intrinsics
-        if image.shape[:2] != (i.height, i.width):
+        if self._guard(self.gatherer.add_camera_image, stamp_ns, image) is False:  # before camera_info: it waits
+            i = self.intrinsics
             self.get_logger().error(f"image {image.shape[1]}x{image.shape[0]} does not match camera_info "
                                     f"{i.width}x{i.height}: dropped")
-            return
-        self._guard(self.gatherer.add_image, stamp_ns, image, i.K, i.width, i.height)
 
-    def _guard(self, fn, *args) -> None:
+    def _guard(self, fn, *args):
+        """fn(*args)'s result; None after an error, logged (a spool that cannot be written: keep running)."""
         try:
-            fn(*args)
-        except Super4DRError as err:  # a spool that cannot be written: say so, keep running
+            return fn(*args)
+        except Super4DRError as err:
             self.get_logger().error(str(err))
+            return None
 
     # --- jobs ------------------------------------------------------------------------------------------------
     def on_optimize(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:

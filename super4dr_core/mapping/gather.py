@@ -48,6 +48,30 @@ class KeyframeGatherer:
         self._poses: deque[tuple[int, np.ndarray]] = deque()
         self._scans: deque[tuple[int, np.ndarray]] = deque()
         self._images: deque[tuple[int, np.ndarray, np.ndarray, int, int]] = deque()
+        self._camera: tuple[np.ndarray, int, int] | None = None  # K, width, height (`set_camera`)
+        self._waiting: tuple[int, np.ndarray] | None = None  # the last image before the intrinsics
+
+    def set_camera(self, K: np.ndarray, width: int, height: int) -> None:
+        """The camera's intrinsics (from its first camera_info; later calls change nothing). The last image that
+        came before them (a driver may send the pair in either order) is added now."""
+        if self._camera is not None:
+            return
+        self._camera = (np.asarray(K, np.float64), int(width), int(height))
+        if self._waiting is not None:
+            waiting, self._waiting = self._waiting, None
+            self.add_camera_image(*waiting)
+
+    def add_camera_image(self, stamp_ns: int, image: np.ndarray) -> bool:
+        """An image of the camera of `set_camera` (before it: the last such image waits for it). False: dropped,
+        its size is not the camera's."""
+        if self._camera is None:
+            self._waiting = (int(stamp_ns), image)
+            return True
+        K, width, height = self._camera
+        if image.shape[:2] != (height, width):
+            return False
+        self.add_image(stamp_ns, image, K, width, height)
+        return True
 
     def add_pose(self, stamp_ns: int, T_odom_base: np.ndarray) -> None:
         if self._poses and stamp_ns < self._poses[-1][0]:  # time went backwards (a looped bag): start over

@@ -57,7 +57,6 @@ def load_recording(path: str | Path, *, poses: str = "odometry", config=None, ra
                                  max_range_m=1e9)
     pipeline = OdometryPipeline(config)
     intr = None
-    pending = None  # the last image before the first camera_info (a driver may send the pair in either order)
     k_img = 0
     gt_stamps: list[int] = []
     gt_poses: list[np.ndarray] = []
@@ -86,15 +85,13 @@ def load_recording(path: str | Path, *, poses: str = "odometry", config=None, ra
             elif m.topic == info_topic:
                 if intr is None:
                     intr = camera_info_to_intrinsics(m.msg)
-                    if pending is not None:
-                        gatherer.add_image(*pending, intr.K, intr.width, intr.height)
+                    gatherer.set_camera(intr.K, intr.width, intr.height)  # adds an image that came before it
             else:
                 if k_img % max(every, 1) == 0:
                     img = compressed_to_numpy(m.msg) if m.topic.endswith("compressed") else image_to_rgb(m.msg)
-                    if intr is None:
-                        pending = (stamp_to_ns(m.msg.header.stamp), img)
-                    else:
-                        gatherer.add_image(stamp_to_ns(m.msg.header.stamp), img, intr.K, intr.width, intr.height)
+                    if not gatherer.add_camera_image(stamp_to_ns(m.msg.header.stamp), img):
+                        raise BagError(f"{m.topic}: an image of {img.shape[1]}x{img.shape[0]} pixels, camera_info "
+                                       f"says {intr.width}x{intr.height}")
                 k_img += 1
         if intr is None:
             raise BagError(f"no {info_topic} message in {path}: the camera intrinsics are unknown")
