@@ -36,7 +36,7 @@ class VoxelMap:
         self._keys = np.zeros(0, dtype=np.int64)
         self._sum = np.zeros((0, 3))
         self._count = np.zeros(0, dtype=np.int64)
-        self._pending: list[np.ndarray] = []
+        self._pending: list[tuple[np.ndarray, np.ndarray]] = []  # (packed keys, points) of each scan
         self._pending_points = 0
         self._center: np.ndarray | None = None
 
@@ -53,8 +53,7 @@ class VoxelMap:
         pts = np.asarray(points_odom, dtype=np.float64).reshape(-1, 3)
         if len(pts) == 0:
             return
-        self._pack(pts)  # out of range: raise now, not at a later merge
-        self._pending.append(pts)
+        self._pending.append((self._pack(pts), pts))  # packed now: out of range raises here, not at a later merge
         self._pending_points += len(pts)
         self._center = pts.mean(0) if sensor_position is None else np.asarray(sensor_position, np.float64)
         if self._pending_points >= self.batch_points:
@@ -63,9 +62,10 @@ class VoxelMap:
     def _merge(self) -> None:
         if not self._pending:
             return
-        pts = np.concatenate(self._pending) if len(self._pending) > 1 else self._pending[0]
+        packed = np.concatenate([k for k, _ in self._pending])
+        pts = np.concatenate([p for _, p in self._pending])
         self._pending, self._pending_points = [], 0
-        keys, inverse = np.unique(self._pack(pts), return_inverse=True)
+        keys, inverse = np.unique(packed, return_inverse=True)
         inverse = inverse.reshape(-1)
         sums = np.stack([np.bincount(inverse, weights=pts[:, r], minlength=len(keys)) for r in range(3)], 1)
         counts = np.bincount(inverse, minlength=len(keys))

@@ -112,7 +112,9 @@ class MapOptimizerNode(Node):
             self.get_logger().info(f"camera {self.intrinsics.width}x{self.intrinsics.height}, "
                                    f"fx {self.intrinsics.fx:.1f}")
             i = self.intrinsics
-            self._guard(self.gatherer.set_camera, i.K, i.width, i.height)  # adds an image that came before it
+            if self._guard(self.gatherer.set_camera, i.K, i.width, i.height) is False:  # the image that waited
+                self.get_logger().error(f"the image before camera_info does not match its {i.width}x{i.height}: "
+                                        "dropped")
 
     def on_image(self, msg: Image) -> None:
         self._add_image(stamp_to_ns(msg.header.stamp), image_to_rgb(msg))
@@ -122,7 +124,7 @@ class MapOptimizerNode(Node):
 
     def _add_image(self, stamp_ns: int, image: np.ndarray) -> None:
         self._last_input = time.monotonic()
-        if self._guard(self.gatherer.add_camera_image, stamp_ns, image) is False:  # before camera_info: it waits
+        if self._guard(self.gatherer.add_camera_image, stamp_ns, image) is False:  # not the camera's size
             i = self.intrinsics
             self.get_logger().error(f"image {image.shape[1]}x{image.shape[0]} does not match camera_info "
                                     f"{i.width}x{i.height}: dropped")

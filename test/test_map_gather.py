@@ -53,13 +53,16 @@ def test_the_last_image_before_the_intrinsics_waits_for_them_and_a_wrong_size_is
     assert g.add_camera_image(110, _image(1)) and g.add_camera_image(120, _image(2))  # no camera_info yet
     g.add_pose(300, _pose(1.0))
     assert len(spool) == 0
-    g.set_camera(K, 80, 60)  # the last image that waited (120) is added, the one before it is not
+    assert g.set_camera(K, 80, 60)  # the last image that waited (120) is added, the one before it is not
     assert [kf.stamp_ns for kf in spool.keyframes()] == [120]
     assert not g.add_camera_image(130, np.zeros((30, 40, 3), np.uint8))  # not the camera's size: dropped
     assert g.add_camera_image(140, _image(3))
     g.set_camera(K * 2, 160, 120)  # a later camera_info changes nothing
     assert [kf.stamp_ns for kf in spool.keyframes()] == [120, 140]
     np.testing.assert_allclose(spool.keyframes()[1].camera.K, K)
+    late = KeyframeGatherer(KeyframeSpool(tmp_path / "spool2"), GatherConfig(), np.eye(4), np.eye(4))
+    late.add_camera_image(110, np.zeros((30, 40, 3), np.uint8))
+    assert not late.set_camera(K, 80, 60)  # the waiting image is not the camera's size: dropped, and said
 
 
 def test_keyframe_spacing_gaps_and_resume(tmp_path):

@@ -51,15 +51,15 @@ class KeyframeGatherer:
         self._camera: tuple[np.ndarray, int, int] | None = None  # K, width, height (`set_camera`)
         self._waiting: tuple[int, np.ndarray] | None = None  # the last image before the intrinsics
 
-    def set_camera(self, K: np.ndarray, width: int, height: int) -> None:
+    def set_camera(self, K: np.ndarray, width: int, height: int) -> bool:
         """The camera's intrinsics (from its first camera_info; later calls change nothing). The last image that
-        came before them (a driver may send the pair in either order) is added now."""
+        came before them (a driver may send the pair in either order) is added now; False: it was dropped, its
+        size is not the camera's."""
         if self._camera is not None:
-            return
+            return True
         self._camera = (np.asarray(K, np.float64), int(width), int(height))
-        if self._waiting is not None:
-            waiting, self._waiting = self._waiting, None
-            self.add_camera_image(*waiting)
+        waiting, self._waiting = self._waiting, None
+        return waiting is None or self.add_camera_image(*waiting)
 
     def add_camera_image(self, stamp_ns: int, image: np.ndarray) -> bool:
         """An image of the camera of `set_camera` (before it: the last such image waits for it). False: dropped,

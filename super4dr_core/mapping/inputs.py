@@ -85,7 +85,9 @@ def load_recording(path: str | Path, *, poses: str = "odometry", config=None, ra
             elif m.topic == info_topic:
                 if intr is None:
                     intr = camera_info_to_intrinsics(m.msg)
-                    gatherer.set_camera(intr.K, intr.width, intr.height)  # adds an image that came before it
+                    if not gatherer.set_camera(intr.K, intr.width, intr.height):  # adds the image that waited
+                        raise BagError(f"{image_topic}: the image before the first camera_info is not "
+                                       f"{intr.width}x{intr.height} pixels")
             else:
                 if k_img % max(every, 1) == 0:
                     img = compressed_to_numpy(m.msg) if m.topic.endswith("compressed") else image_to_rgb(m.msg)

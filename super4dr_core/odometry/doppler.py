@@ -63,6 +63,7 @@ def estimate_ego_velocity(xyz: np.ndarray, rrv: np.ndarray, config: DopplerConfi
     # sets are solved and scored all at once.
     fit = idx_ok if len(idx_ok) <= RANSAC_SCORE_POINTS else rng.choice(idx_ok, RANSAC_SCORE_POINTS, replace=False)
     A_fit, b_fit = A[fit], b[fit]
+    # one draw per minimal set, in the order a loop over them would draw (the same hypotheses for a given seed)
     samples = np.array([rng.choice(idx_ok, size=dims, replace=False) for _ in range(cfg.ransac_iterations)])
     As = A[samples]  # (iterations, dims, dims)
     solvable = np.abs(np.linalg.det(As)) >= 1e-6
