@@ -1,11 +1,13 @@
 """Soak benchmark: odom_node and map_optimizer_node fed for minutes with dense radar scans and camera images.
 
     python bench/bench_soak.py [--minutes 10] [--points 5000] [--rate 15] [--image-rate 10] [--mode geometric|learned]
-                               [--spool-max-mb 200] [--out out/bench/soak_<mode>.json]
+                               [--spool-max-mb 200] [--live] [--out out/bench/soak_<mode>.json]
 
 The scans and images come from a simulated street long enough that the drive never passes the same place twice
-(about 7.5 m/s: 4.5 km in 10 minutes), so both the odometry's maps and the spool must evict. They are simulated while
-they are published, on the schedule of the sensors (reliable QoS, as a lossless recording would be). Reported: scans
+(about 7.5 m/s: 4.5 km in 10 minutes), so both the odometry's maps and the spool must evict. They are simulated
+before the nodes start, on every core, into a recording on disk (removed after the run), and published from it on
+the schedule of the sensors (reliable QoS, as a lossless recording would be); `--live` simulates them while they are
+published instead (the simulator then takes about half a core beside the nodes). Reported: scans
 sent and answered, latency publish -> /odom (p50 / p99 / max), each node's RSS (at 1 minute, at the end, the
 largest), the odometry's map size (/map), the spool's size on disk against its bound, drift against the simulator's
 ground truth. Issue 19's targets (5,000 points at 15 Hz): every scan answered, p99 <= 50 ms, RSS growth <= 50 MB from
@@ -86,6 +88,72 @@ def produce(queue, minutes: float, points: int, image_rate: float, image_width: 
             queue.put((kind, (frame.stamp_ns, frame.image)))
 
 
+CHUNK = 150  # messages per file of the recording rendered ahead (10 s of scans, 15 s of images)
+_SIM = None  # the simulator of a rendering worker
+
+
+def _render_init(minutes: float, points: int, image_rate: float, image_width: int, seed: int) -> None:
+    global _SIM
+    _SIM = simulator(minutes, points, image_rate, image_width, seed)
+
+
+def _render_chunk(job: tuple[Path, int, int, int]) -> int:
+    """Render messages start..stop-1 of one kind (0 radar, 1 camera) into one .npz file; returns how many."""
+    directory, kind, start, stop = job
+    name = directory / f"{'radar' if kind == 0 else 'camera'}_{start // CHUNK:05d}.npz"
+    if kind == 0:
+        scans = [_SIM.radar_scan(k).scan for k in range(start, stop)]
+        np.savez(name, xyz=np.concatenate([s.xyz for s in scans]), rrv=np.concatenate([s.rrv for s in scans]),
+                 rcs=np.concatenate([s.rcs for s in scans]), offsets=np.cumsum([0] + [len(s) for s in scans]),
+                 stamps=np.array([s.stamp_ns for s in scans], np.int64))
+    else:
+        frames = [_SIM.camera_frame(k) for k in range(start, stop)]
+        np.savez(name, images=np.stack([f.image for f in frames]),
+                 stamps=np.array([f.stamp_ns for f in frames], np.int64))
+    return stop - start
+
+
+def render_ahead(directory: Path, args: argparse.Namespace, counts: tuple[int, int]) -> None:
+    """Simulate the first counts[0] scans and counts[1] images into `directory`, on every core."""
+    from tqdm import tqdm
+
+    directory.mkdir(parents=True, exist_ok=True)
+    jobs = [(directory, kind, start, min(start + CHUNK, n)) for kind, n in enumerate(counts)
+            for start in range(0, n, CHUNK)]
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Pool(os.cpu_count() or 1, _render_init, (args.minutes, args.points, args.image_rate, args.image_width,
+                                                        args.seed)) as pool, \
+            tqdm(total=sum(counts), unit="msg", desc="simulating the recording", file=sys.stdout) as bar:
+        for n in pool.imap_unordered(_render_chunk, jobs):
+            bar.update(n)
+
+
+class Recording:
+    """The messages `render_ahead` wrote, read back one file at a time (in the schedule's order)."""
+
+    def __init__(self, directory: Path) -> None:
+        self.directory = directory
+        self._files: dict[int, tuple[int, dict]] = {}  # kind -> (chunk, its arrays)
+
+    def _chunk(self, kind: int, k: int) -> dict:
+        c = k // CHUNK
+        if self._files.get(kind, (-1, None))[0] != c:
+            name = self.directory / f"{'radar' if kind == 0 else 'camera'}_{c:05d}.npz"
+            with np.load(name) as f:
+                self._files[kind] = (c, {key: f[key] for key in f.files})
+        return self._files[kind][1]
+
+    def get(self, kind: int, k: int):
+        """Scan k (a RadarScan) or image k ((stamp_ns, image))."""
+        from super4dr_core.types import RadarScan
+
+        f, i = self._chunk(kind, k), k % CHUNK
+        if kind == 1:
+            return int(f["stamps"][i]), f["images"][i]
+        a, b = f["offsets"][i], f["offsets"][i + 1]
+        return RadarScan(int(f["stamps"][i]), "radar", f["xyz"][a:b], f["rrv"][a:b], f["rcs"][a:b])
+
+
 def soak(args: argparse.Namespace) -> dict:
     from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Odometry
@@ -116,6 +184,12 @@ def soak(args: argparse.Namespace) -> dict:
     map_cmd = [str(bindir / "map_optimizer_node"), "--ros-args", "--params-file", str(extrinsics),
                "-p", "input.qos:=reliable", "-p", f"spool_dir:={work / 'spool'}",
                "-p", f"spool_max_bytes:={int(args.spool_max_mb * 1e6)}", "-p", f"output_dir:={work / 'maps'}"]
+    events = events_of(sim, args.minutes, args.image_rate > 0)
+    n_images = sum(kind for _, kind, _ in events)
+    recording = None
+    if not args.live:  # before the nodes start: the simulator does not compete with them
+        render_ahead(work / "recording", args, (n_scans, n_images))
+        recording = Recording(work / "recording")
     odom = start(odom_cmd, work / "odom_node.log")
     mapper = start(map_cmd, work / "map_optimizer_node.log")
     probe = RosProbe("super4dr_soak_bench")
@@ -159,13 +233,13 @@ def soak(args: argparse.Namespace) -> dict:
     K = sim.camera.K
     intr = CameraIntrinsics(width=sim.config.camera.width, height=sim.config.camera.height, K=K, D=np.zeros(5),
                             distortion_model="plumb_bob", P=np.hstack([K, np.zeros((3, 1))]), frame_id="camera")
-    events = events_of(sim, args.minutes, args.image_rate > 0)
-    n_images = sum(kind for _, kind, _ in events)
-    ctx = multiprocessing.get_context("spawn")
-    queue = ctx.Queue(maxsize=60)  # a few seconds ahead of the schedule
-    producer = ctx.Process(target=produce, args=(queue, args.minutes, args.points, args.image_rate,
-                                                 args.image_width, args.seed), daemon=True)
-    producer.start()
+    producer = None
+    if args.live:
+        ctx = multiprocessing.get_context("spawn")
+        queue = ctx.Queue(maxsize=60)  # a few seconds ahead of the schedule
+        producer = ctx.Process(target=produce, args=(queue, args.minutes, args.points, args.image_rate,
+                                                     args.image_width, args.seed), daemon=True)
+        producer.start()
     try:
         wait_ready(odom, work / "odom_node.log", "odom_node")
         wait_ready(mapper, work / "map_optimizer_node.log", "map_optimizer_node")
@@ -179,9 +253,12 @@ def soak(args: argparse.Namespace) -> dict:
         cpu0 = cpu_now()
         t0 = time.perf_counter()
         t_rss = 0.0
-        for t, kind, _ in events:
-            kind_, item = queue.get(timeout=120)  # the producer's first message waits for its imports
-            assert kind_ == kind, "the producer's messages are in the schedule's order"
+        for t, kind, k in events:
+            if producer is None:
+                item = recording.get(kind, k)
+            else:
+                kind_, item = queue.get(timeout=120)  # the producer's first message waits for its imports
+                assert kind_ == kind, "the producer's messages are in the schedule's order"
             if kind == 0:
                 msg, stamp = scan_to_pointcloud2(item), item.stamp_ns
             else:
@@ -204,7 +281,9 @@ def soak(args: argparse.Namespace) -> dict:
         cpu = {k: v - cpu0[k] for k, v in cpu_now().items()}
         wall = time.perf_counter() - t0
     finally:
-        producer.kill()
+        if producer is not None:
+            producer.kill()
+        shutil.rmtree(work / "recording", ignore_errors=True)
         probe.close()
         stop(odom)
         stop(mapper)
@@ -221,7 +300,8 @@ def soak(args: argparse.Namespace) -> dict:
     end = float(times[-1])
     one = min(60.0, end / 3)  # "minute 1"; in a run of a minute, its first third
     result = {
-        "mode": args.mode, "points": args.points, "rate_hz": float(sim.config.radar.rate_hz),
+        "mode": args.mode, "simulated": "live" if args.live else "ahead", "points": args.points,
+        "rate_hz": float(sim.config.radar.rate_hz),
         "image_rate_hz": float(sim.config.camera.rate_hz) if n_images else 0.0,
         "minutes": args.minutes, "sent": n_scans, "answered": int(lat.size), "images_sent": n_images,
         "latency_ms": {k: float(np.percentile(lat, q)) if lat.size else None
@@ -255,15 +335,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--model", default=str(SHIPPED), help="checkpoint of the learned mode")
     ap.add_argument("--spool-max-mb", type=float, default=200.0, help="the map optimizer's spool bound")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--live", action="store_true", help="simulate while publishing (beside the nodes)")
     ap.add_argument("--out", type=Path, default=None, help="JSON (default out/bench/soak_<mode>.json)")
     args = ap.parse_args(argv)
     args.out = args.out or Path(f"out/bench/soak_{args.mode}.json")
     apply_loopback_env(int(os.environ.get("ROS_DOMAIN_ID", "77")))
     r = soak(args)
     lat, rss, sp = r["latency_ms"], r["rss_mb"], r["spool"]
-    print(f"soak {r['mode']}, {r['minutes']:g} min of {r['points']} points at {r['rate_hz']:g} Hz + "
-          f"{r['images_sent']} images: answered {r['answered']}/{r['sent']}, latency p50 {lat['p50']:.1f} / p99 "
-          f"{lat['p99']:.1f} / max {lat['max']:.1f} ms")
+    print(f"soak {r['mode']} (simulated {r['simulated']}), {r['minutes']:g} min of {r['points']} points at "
+          f"{r['rate_hz']:g} Hz + {r['images_sent']} images: answered {r['answered']}/{r['sent']}, latency p50 "
+          f"{lat['p50']:.1f} / p99 {lat['p99']:.1f} / max {lat['max']:.1f} ms")
     for name, m in rss.items():
         print(f"  {name}: RSS {m['at_1']:.0f} MB at {m['at_s']:.0f} s, {m['end']:.0f} MB at the end "
               f"(growth {m['growth']:+.0f} MB), max {m['max']:.0f} MB")
