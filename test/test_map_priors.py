@@ -117,3 +117,68 @@ def test_torchscript_normal_prior(tmp_path):
     n = TorchScriptNormalPrior(tmp_path / "normals.pt")(Keyframe(sky_image(cam), cam), None)
     assert n.shape == (cam.height, cam.width, 3)
     assert np.allclose(np.linalg.norm(n, axis=2), 1.0, atol=1e-4)
+
+
+def _warped(img: np.ndarray, dx: int) -> np.ndarray:
+    out = np.roll(img, dx, axis=1)
+    out[:, :dx] = img[:, :1]
+    return out
+
+
+def test_sky_that_moves_under_the_infinite_homography_is_not_sky():
+    cam = forward_camera()
+    img = sky_image(cam)
+    # a bright, bluish, textured region up top: a sky (no parallax) or a near ceiling (parallax)
+    shade = 0.06 * np.sin(2 * np.pi * np.arange(cam.width) / 16.0)  # smooth enough to pass for sky
+    img[: cam.height // 4] = np.array([0.75, 0.8, 0.95]) + shade[None, :, None]
+    kf = Keyframe(img, cam)
+    prior = HeuristicSkyPrior(up=UP)
+    alone = prior(kf)
+    assert alone[:5].mean() > 0.9  # colour and smoothness alone take it for sky
+    still = Keyframe(img.copy(), cam)  # the same view again: what the sky looks like from a nearby pose
+    assert prior(kf, [still])[:5].mean() > 0.9
+    moved = Keyframe(_warped(img, 8), cam)  # the same pose, the content shifted: parallax, a finite depth
+    assert not prior(kf, [moved])[:5].any()
+    assert prior(kf, [moved, still])[:5].mean() > 0.9  # one neighbour that agrees is enough (occlusions)
+
+
+def _sky_pixels(kfs, prior, with_neighbours: bool, truth=None):
+    found, ious = 0, []
+    for i, kf in enumerate(kfs):
+        near = [kfs[j] for j in (i - 2, i - 1, i + 1, i + 2) if 0 <= j < len(kfs)] if with_neighbours else []
+        sky = prior(kf, near)
+        found += int(sky.sum())
+        if truth is not None:
+            ious.append((sky & truth[i]).sum() / max((sky | truth[i]).sum(), 1))
+    return found, (float(np.mean(ious)) if ious else None)
+
+
+def test_parallax_takes_fern_s_ceiling_for_sky_less_often_and_keeps_the_street_s_sky():
+    from conftest import SHARED_DATA, require
+
+    from super4dr_core.camera import Camera
+    from super4dr_core.config import from_dict
+    from super4dr_core.mapping.inputs import load_llff
+    from super4dr_core.sim.config import SimConfig
+    from super4dr_core.sim.simulator import Simulator
+
+    inp = load_llff(require(SHARED_DATA / "llff_fern" / "data" / "nerf_llff_data" / "fern"))
+    up = (0.0, -1.0, 0.0)
+    kfs = [k.resized(160) for k in inp.keyframes]
+    prior = HeuristicSkyPrior(RadarDepthPrior(inp.points, np.array(up)), up)
+    alone, _ = _sky_pixels(kfs, prior, False)
+    parallax, _ = _sky_pixels(kfs, prior, True)
+    assert alone > 0 and parallax < 0.7 * alone, (alone, parallax)  # measured: 1.05 % -> 0.52 % of the pixels
+
+    sim = Simulator(from_dict(SimConfig, {"scene": "street", "seconds": 10.0, "seed": 0,
+                                          "camera": {"width": 160, "height": 120, "rate_hz": 5.0}}))
+    kfs, truth = [], []
+    for k in range(0, len(sim.camera_times), 2):
+        f = sim.camera_frame(k)
+        T = sim.T_world_base(float(sim.camera_times[k])) @ sim.T_base_camera
+        kfs.append(Keyframe(f.image, Camera.from_pose(sim.camera.K, T, 160, 120), f.stamp_ns))
+        truth.append(f.sky)
+    prior = HeuristicSkyPrior(None, UP)
+    _, iou_alone = _sky_pixels(kfs, prior, False, truth)
+    _, iou = _sky_pixels(kfs, prior, True, truth)
+    assert iou > 0.6 and iou > iou_alone - 0.05, (iou_alone, iou)

@@ -9,13 +9,15 @@ geometric fallbacks run:
           the nearest radar structure in front of it (a z-buffer of the map points, spread by a min filter)
   normals `DepthNormalPrior`: cross products of the depth prior's back-projected neighbours
   sky     `HeuristicSkyPrior`: bright, bluish or grey, smooth pixels above the horizon connected to the image top
-          and with no radar structure behind them
+          and with no radar structure behind them, and, given neighbouring keyframes, only the regions that stay
+          put under the infinite homography (the sky does; a bright ceiling at finite depth shows parallax)
 `PriorSet.describe()` says which were used (the optimizer logs it).
 """
 
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
@@ -26,7 +28,8 @@ from super4dr_core.errors import ConfigError
 from super4dr_core.mapping.gaussians import Keyframe
 
 __all__ = ["DepthAnythingPrior", "DepthNormalPrior", "DepthPrior", "HeuristicSkyPrior", "NormalPrior", "PriorSet",
-           "RadarDepthPrior", "SegmentationSkyPrior", "SkyPrior", "TorchScriptNormalPrior", "build_priors"]
+           "RadarDepthPrior", "SegmentationSkyPrior", "SkyPrior", "TorchScriptNormalPrior", "build_priors",
+           "infinite_homography", "parallax_residual"]
 
 log = logging.getLogger(__name__)
 
@@ -40,7 +43,8 @@ class DepthPrior(Protocol):
 class SkyPrior(Protocol):
     name: str
 
-    def __call__(self, keyframe: Keyframe) -> np.ndarray: ...  # (H, W) bool
+    # (H, W) bool; `neighbours`: nearby keyframes, for priors that compare views
+    def __call__(self, keyframe: Keyframe, neighbours: Sequence[Keyframe] = ()) -> np.ndarray: ...
 
 
 class NormalPrior(Protocol):
@@ -86,7 +90,9 @@ class DepthAnythingPrior:
 
     def __init__(self, path: str | Path, *, input_size: int = 518, scale: float = 1.0) -> None:
         import torch  # deferred: torch
-        from transformers import AutoModelForDepthEstimation  # deferred: transformers (optional)
+        from transformers import (
+            AutoModelForDepthEstimation,  # deferred: transformers (optional)
+        )
 
         self.model = AutoModelForDepthEstimation.from_pretrained(str(_check_path(path, "depth model"))).eval()
         self.input_size = int(input_size) // 14 * 14
@@ -109,7 +115,9 @@ class SegmentationSkyPrior:
 
     def __init__(self, path: str | Path, *, input_size: int = 512) -> None:
         import torch  # deferred: torch
-        from transformers import AutoModelForSemanticSegmentation  # deferred: transformers (optional)
+        from transformers import (
+            AutoModelForSemanticSegmentation,  # deferred: transformers (optional)
+        )
 
         self.model = AutoModelForSemanticSegmentation.from_pretrained(str(_check_path(path, "sky model"))).eval()
         labels = getattr(self.model.config, "id2label", {}) or {}
@@ -120,7 +128,7 @@ class SegmentationSkyPrior:
         self.name = f"segmentation ({Path(path).name})"
         self._torch = torch
 
-    def __call__(self, keyframe: Keyframe) -> np.ndarray:
+    def __call__(self, keyframe: Keyframe, neighbours: Sequence[Keyframe] = ()) -> np.ndarray:
         torch = self._torch
         H, W = keyframe.image.shape[:2]
         x = _model_input(keyframe, self.input_size)
@@ -224,18 +232,52 @@ class DepthNormalPrior:
         return np.nan_to_num(n).astype(np.float32)
 
 
+def infinite_homography(a, b) -> np.ndarray:
+    """H (3, 3) taking pixels of camera `a` to camera `b` for points at infinity: K_b R_ba K_a^-1 (the translation
+    between the views does not move them)."""
+    R_ba = b.viewmat[:3, :3] @ a.viewmat[:3, :3].T
+    return b.K @ R_ba @ np.linalg.inv(a.K)
+
+
+def parallax_residual(keyframe: Keyframe, neighbours: Sequence[Keyframe]) -> np.ndarray:
+    """(H, W) per-pixel |image - neighbour warped by the infinite homography| (mean over channels), the smallest
+    over the neighbours (an edge that one neighbour's motion occludes may be seen in another); NaN where no
+    neighbour sees the pixel."""
+    import cv2  # deferred: OpenCV
+
+    img = keyframe.image
+    H, W = img.shape[:2]
+    best = np.full((H, W), np.nan, np.float32)
+    for nb in neighbours:
+        if nb.image.shape[2] != img.shape[2]:
+            continue
+        M = infinite_homography(keyframe.camera, nb.camera)
+        warped = cv2.warpPerspective(nb.image, M, (W, H), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                     borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan)
+        best = np.fmin(best, np.abs(img - warped.reshape(img.shape)).mean(2))
+    return best
+
+
 class HeuristicSkyPrior:
     """Geometric/colour fallback: bright, bluish or grey, smooth pixels connected to the top border, above the
-    horizon, with no radar structure there (when a `RadarDepthPrior` is given)."""
+    horizon, with no radar structure there (when a `RadarDepthPrior` is given). Given neighbouring keyframes, a
+    connected region stays sky only if at most `max_parallax_fraction` of its pixels differ by more than
+    `parallax_tolerance` from the neighbours warped by the infinite homography (`parallax_residual`): the sky is at
+    infinity, a bright ceiling is not (measured: on LLFF fern the ceiling's sky pixels halve, 1.05 -> 0.52 % of the
+    pixels; on the simulated street the IoU with the true sky goes 0.690 -> 0.667, the first keyframe having no
+    earlier view; both with the keyframes 1 and 2 before and after as neighbours). A textureless region shows no
+    parallax either way and stays."""
 
     name = "heuristic (no sky model given)"
 
-    def __init__(self, radar: RadarDepthPrior | None = None, up: tuple[float, float, float] = (0.0, 0.0, 1.0)
-                 ) -> None:
+    def __init__(self, radar: RadarDepthPrior | None = None, up: tuple[float, float, float] = (0.0, 0.0, 1.0), *,
+                 parallax_tolerance: float = 0.1, max_parallax_fraction: float = 0.1) -> None:
         self.radar = radar
         self.up = np.asarray(up, np.float64)
+        self.parallax_tolerance = float(parallax_tolerance)
+        self.max_parallax_fraction = float(max_parallax_fraction)
 
-    def __call__(self, keyframe: Keyframe) -> np.ndarray:
+    def __call__(self, keyframe: Keyframe, neighbours: Sequence[Keyframe] = ()) -> np.ndarray:
         import cv2  # deferred: OpenCV
 
         img = keyframe.image
@@ -251,7 +293,17 @@ class HeuristicSkyPrior:
             cand &= ~np.isfinite(self.radar.structure_depth(keyframe))
         _, labels = cv2.connectedComponents(cand.astype(np.uint8), connectivity=4)
         top = np.unique(labels[0][cand[0]])
-        return np.isin(labels, top[top > 0])
+        top = top[top > 0]
+        if len(neighbours) and len(top):
+            r = parallax_residual(keyframe, neighbours)
+            keep = []
+            for label in top:
+                v = r[labels == label]
+                v = v[np.isfinite(v)]
+                if not len(v) or np.mean(v > self.parallax_tolerance) <= self.max_parallax_fraction:
+                    keep.append(label)
+            top = np.array(keep, dtype=top.dtype)
+        return np.isin(labels, top)
 
 
 @dataclass(frozen=True)
@@ -276,12 +328,14 @@ class PriorSet:
         return {k: (getattr(self, k).name if getattr(self, k) is not None else "off")
                 for k in ("depth", "normal", "sky")}
 
-    def get(self, index: int, keyframe: Keyframe) -> ViewPriors:
-        """The priors of keyframe `index`, computed once."""
+    def get(self, index: int, keyframe: Keyframe, neighbours: Sequence[Keyframe] = ()) -> ViewPriors:
+        """The priors of keyframe `index`, computed once (`neighbours`: nearby keyframes, for the sky's parallax
+        test)."""
         if index not in self._cache:
             d = self.depth(keyframe) if self.depth is not None else None
             self._cache[index] = ViewPriors(depth=d, normals=self.normal(keyframe, d) if self.normal is not None
-                                            else None, sky=self.sky(keyframe) if self.sky is not None else None)
+                                            else None,
+                                            sky=self.sky(keyframe, neighbours) if self.sky is not None else None)
         return self._cache[index]
 
 
