@@ -35,6 +35,13 @@ super4dr_map_optimizer:
         sky_decoupling: true
         depth_normal_loss: true
         multiview: true
+      poses:                        # keyframe pose refinement: a per-keyframe SE(3) correction learned with the map
+        enabled: false              # on: refined poses land beside the map (keyframe_poses_refined.tum)
+        start_iter: 100             # frozen before: the gaussians settle on the odometry's poses first
+        lr_rotation: 0.001          # rad per Adam step
+        lr_translation: 0.001       # scene scale per Adam step
+        final_lr_fraction: 1.0      # the rates decay to this fraction by the end of the run (1: constant)
+        reg_weight: 0.01            # pull toward the odometry's pose
       priors:
         depth_model: ""             # local Depth Anything V2 folder ("" = radar-geometry fallback)
         sky_model: ""               # local segmentation folder ("" = heuristic)

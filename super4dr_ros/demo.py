@@ -239,9 +239,13 @@ def _report(demo: _Demo) -> None:
     est = Trajectory(list(stamps), list(poses))
     metrics = evaluate_odometry(demo.gt, est).as_dict()
     metrics.update({"recording": str(demo.bag), "scans": demo.n_scans, "odometry_received": len(demo.odoms)})
-    maps = _maps(out, demo.bag, demo.dense, demo.mapping, _T_odom_world(demo.gt, est))
+    T_odom_world = _T_odom_world(demo.gt, est)
+    maps = _maps(out, demo.bag, demo.dense, demo.mapping, T_odom_world)
     if maps.metrics:
         metrics["maps"] = maps.metrics
+    pose_error = _keyframe_pose_error(maps.job_dir, demo.bag, demo.gt, T_odom_world)
+    if pose_error:
+        metrics["keyframe_pose_error"] = pose_error
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     report = write_report(out, recording=demo.what, gt=demo.gt, est=est, odometry=metrics, maps=maps.maps,
                           map_metrics=maps.metrics, reference=maps.reference, job_dir=maps.job_dir,
@@ -249,6 +253,10 @@ def _report(demo: _Demo) -> None:
     print(json.dumps({k: v for k, v in metrics.items() if k != "maps"}, indent=2))
     for name, m in maps.metrics.items():
         print(f"demo: {name}: F-score {m['fscore']:.3f}, Chamfer {m['chamfer_m']:.3f} m, {m['points']} points")
+    for name, e in pose_error.items():
+        print(f"demo: keyframe poses ({name}) against the ground truth: {e['translation_rmse_m']:.3f} m, "
+              f"{e['rotation_mean_deg']:.2f} deg; between keyframes {e['relative_translation_rmse_m']:.3f} m, "
+              f"{e['relative_rotation_mean_deg']:.2f} deg")
     print(f"demo: wrote {report} (figures beside it), trajectory.tum, trajectory_kitti.txt, map.ply, config.yaml, "
           f"metrics.json in {out}; {demo.timings['total'] / 60:.1f} min")
 
@@ -263,6 +271,31 @@ def _T_odom_world(gt, est) -> np.ndarray:
         return np.eye(4)
     g, e = associate(gt, est)
     return invert(weighted_kabsch(e[:, :3, 3], g[:, :3, 3]))
+
+
+def _keyframe_pose_error(job_dir: Path | None, bag: Path, gt, T_odom_world: np.ndarray) -> dict:
+    """The map job's keyframe poses (as given, and refined) against the true camera poses at their stamps, in the
+    odometry frame (the ground truth moved there by the trajectory alignment); {} without them."""
+    from super4dr_core.config import from_dict, load_yaml
+    from super4dr_core.eval.trajectory import poses_at
+    from super4dr_core.io.trajectory_files import read_tum
+    from super4dr_core.mapping.poses import pose_errors
+    from super4dr_core.pipeline import PipelineConfig
+
+    files = {k: job_dir / f"keyframe_poses_{k}.tum" for k in ("input", "refined")} if job_dir is not None else {}
+    if not files or not all(f.exists() for f in files.values()):
+        return {}
+    ext = bag / "extrinsics.yaml"
+    cfg = load_yaml(PipelineConfig, ext) if ext.exists() else from_dict(PipelineConfig, {})
+    T_base_camera = cfg.extrinsics.T_base_radar() @ cfg.extrinsics.T_radar_camera()
+    out = {}
+    for name, f in files.items():
+        kf = read_tum(f)
+        true = poses_at(gt, kf.stamps_ns)
+        if true is None:
+            return {}
+        out[name] = pose_errors(kf.poses, T_odom_world @ true @ T_base_camera)
+    return out
 
 
 @dataclass

@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from super4dr_core.errors import EvaluationError
-from super4dr_core.geometry import invert, rotation_angle_rad
+from super4dr_core.geometry import interpolate_pose, invert, rotation_angle_rad
 from super4dr_core.types import Trajectory
 
 SEGMENTS_M = (20.0, 40.0, 60.0, 80.0, 100.0, 120.0, 140.0, 160.0)
@@ -77,6 +77,22 @@ def associate(gt: Trajectory, est: Trajectory, *, max_diff_s: float = 0.02) -> t
             f"only {np.count_nonzero(ok)} estimated poses have a ground-truth pose within {max_diff_s} s"
         )
     return gt.poses[order][nearest[ok]], est.poses[ok]
+
+
+def poses_at(traj: Trajectory, stamps_ns) -> np.ndarray | None:
+    """The trajectory's poses (K, 4, 4) at `stamps_ns`, interpolated between the two around each; None when it has
+    fewer than two poses or a stamp lies outside it."""
+    if len(traj) < 2:
+        return None
+    order = np.argsort(traj.stamps_ns)
+    s, P = traj.stamps_ns[order], traj.poses[order]
+    out = []
+    for t in np.asarray(stamps_ns, np.int64).reshape(-1):
+        if not s[0] <= t <= s[-1]:
+            return None
+        j = int(np.clip(np.searchsorted(s, t, side="right"), 1, len(s) - 1))
+        out.append(interpolate_pose(P[j - 1], P[j], (t - s[j - 1]) / max(s[j] - s[j - 1], 1)))
+    return np.stack(out) if out else None
 
 
 def ate_rmse(gt: np.ndarray, est: np.ndarray) -> float:

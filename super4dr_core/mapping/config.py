@@ -7,7 +7,8 @@ from dataclasses import dataclass, field, fields
 from super4dr_core.config import bounded
 from super4dr_core.errors import ConfigError
 
-__all__ = ["ABLATION_STEPS", "GatherConfig", "LossConfig", "MapOptimizerConfig", "ModulesConfig", "PriorsConfig"]
+__all__ = ["ABLATION_STEPS", "GatherConfig", "LossConfig", "MapOptimizerConfig", "ModulesConfig", "PoseRefineConfig",
+           "PriorsConfig"]
 
 
 @dataclass
@@ -71,6 +72,19 @@ class PriorsConfig:
 
 
 @dataclass
+class PoseRefineConfig:
+    """Keyframe pose refinement (super4dr_core.mapping.poses): a per-keyframe SE(3) correction of the camera pose
+    learned with the gaussians, regularized toward the input (odometry) pose."""
+
+    enabled: bool = False  # off by default: no gain on the demo's odometry poses (docs/mapping.md)
+    start_iter: int = bounded(100, 0)  # frozen before: the gaussians settle on the input poses first
+    lr_rotation: float = bounded(1e-3, 0.0)  # Adam learning rate of the rotation vector (rad)
+    lr_translation: float = bounded(1e-3, 0.0)  # Adam learning rate of the translation (x scene scale)
+    final_lr_fraction: float = bounded(1.0, 0.0, 1.0)  # the rates decay to this fraction of theirs by the end (1: constant)
+    reg_weight: float = bounded(1e-2, 0.0)  # L2 pull toward the input pose (rad^2 and scene-scale^2 units)
+
+
+@dataclass
 class MapOptimizerConfig:
     iterations: int = bounded(1500, 1)  # optimization iterations of a job
     strategy: str = "radar"  # radar (RadarGrowth) or vanilla (Vanilla3DGS)
@@ -94,6 +108,7 @@ class MapOptimizerConfig:
     modules: ModulesConfig = field(default_factory=ModulesConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     priors: PriorsConfig = field(default_factory=PriorsConfig)
+    poses: PoseRefineConfig = field(default_factory=PoseRefineConfig)
     densify: dict = field(default_factory=dict)  # overrides of the strategy's dataclass fields
 
     def validate(self) -> None:

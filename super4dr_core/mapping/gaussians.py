@@ -57,6 +57,7 @@ class MappingInput:
     keyframes: list[Keyframe]
     reference: np.ndarray | None = None  # (M, 3) a reference map for metrics, when the recording has one
     trajectory: Trajectory | None = None
+    reference_poses: np.ndarray | None = None  # (K, 4, 4) true T_world_camera of the keyframes, for metrics
     fscore_threshold_m: float = 0.3
     source: str = ""
     eval_depth_m: float = 40.0  # map metrics compare maps inside the views up to this depth (scene units)
@@ -98,9 +99,11 @@ class Gaussians:
         return eval_sh(deg, coeffs[:, :num_coeffs(deg)], dirs).clamp_min(0.0)
 
     def render(self, camera: Camera, *, backend: str = "numba", background: torch.Tensor | None = None,
-               sh_degree: int | None = None) -> RenderOutput:
+               sh_degree: int | None = None, viewmat: torch.Tensor | None = None) -> RenderOutput:
+        """`viewmat`: a T_camera_world (4, 4) in place of the camera's (a refined pose)."""
         return render(self.means, self.params["quats"], self.scales(), self.opacities(),
-                      self.colors(camera.position, sh_degree), camera, backend=backend, background=background)
+                      self.colors(camera.position, sh_degree), camera, backend=backend, background=background,
+                      viewmat=viewmat)
 
     def numpy(self) -> dict[str, np.ndarray]:
         return {k: v.detach().cpu().numpy() for k, v in self.params.items()}

@@ -21,6 +21,7 @@ from msg_adapters.image import camera_info_to_intrinsics, compressed_to_numpy, i
 from msg_adapters.pointcloud import pointcloud2_to_scan
 from super4dr_core.config import from_dict, load_yaml
 from super4dr_core.errors import BagError, Super4DRError
+from super4dr_core.eval.trajectory import poses_at
 from super4dr_core.io.bags import BagReader
 from super4dr_core.io.colmap import read_points3d_binary
 from super4dr_core.io.ply import read_reference_map
@@ -44,8 +45,10 @@ def load_recording(path: str | Path, *, poses: str = "odometry", config=None, ra
     `KeyframeGatherer` as map_optimizer_node (a spool in a temporary folder), then read like the node's spool.
 
     `poses`: "odometry" (the geometric odometry over the radar topic: what a robot has) or "ground_truth" (the
-    Odometry topic `gt_topic`: isolates the mapping). `keyframes`: the gatherer's keyframe selection and map range
-    (map_optimizer_node's `keyframes.*`); default every `every`-th image and every point the odometry kept."""
+    Odometry topic `gt_topic`: isolates the mapping). Where the bag has `gt_topic`, the keyframes' true camera poses
+    are `reference_poses` (for the pose-refinement metrics; with odometry poses they are read, never used).
+    `keyframes`: the gatherer's keyframe selection and map range (map_optimizer_node's `keyframes.*`); default every
+    `every`-th image and every point the odometry kept."""
     path = Path(path)
     if poses not in ("odometry", "ground_truth"):
         raise Super4DRError(f"poses must be 'odometry' or 'ground_truth', got '{poses}'")
@@ -64,7 +67,8 @@ def load_recording(path: str | Path, *, poses: str = "odometry", config=None, ra
         names = {t.name for t in bag.topics()}
         if image_topic not in names and image_topic + "/compressed" in names:
             image_topic = image_topic + "/compressed"
-        topics = [radar_topic, image_topic, info_topic] + ([gt_topic] if poses == "ground_truth" else [])
+        has_gt = gt_topic in names
+        topics = [radar_topic, image_topic, info_topic] + ([gt_topic] if poses == "ground_truth" or has_gt else [])
         for topic in topics:
             bag.topic_type(topic)
         spool = KeyframeSpool(Path(tmp) / "spool", frame_id=config.frames.odom)
@@ -81,7 +85,8 @@ def load_recording(path: str | Path, *, poses: str = "odometry", config=None, ra
                 stamp, T = odometry_to_pose(m.msg)
                 gt_stamps.append(stamp)
                 gt_poses.append(T)
-                gatherer.add_pose(stamp, T)
+                if poses == "ground_truth":
+                    gatherer.add_pose(stamp, T)
             elif m.topic == info_topic:
                 if intr is None:
                     intr = camera_info_to_intrinsics(m.msg)
@@ -101,7 +106,11 @@ def load_recording(path: str | Path, *, poses: str = "odometry", config=None, ra
             raise BagError(f"no images on {image_topic} in {path} within the trajectory")
         loaded = spool.load(voxel_size_m=config.map.voxel_size_m, max_keyframes=max_keyframes)
     traj = Trajectory(gt_stamps, gt_poses) if poses == "ground_truth" else pipeline.trajectory()
-    return replace(loaded, trajectory=traj, reference=read_reference_map(path), source=str(path))
+    ref_poses = poses_at(Trajectory(gt_stamps, gt_poses), [kf.stamp_ns for kf in loaded.keyframes])
+    if ref_poses is not None:
+        ref_poses = ref_poses @ gatherer.T_base_camera
+    return replace(loaded, trajectory=traj, reference=read_reference_map(path), reference_poses=ref_poses,
+                   source=str(path))
 
 
 def load_llff(path: str | Path, *, keep_fraction: float = 0.03, noise_fraction: float = 0.01,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import logging
 import time
 from collections.abc import Callable
@@ -12,14 +13,21 @@ import numba
 import numpy as np
 import torch
 
+from super4dr_core.camera import Camera
 from super4dr_core.errors import Super4DRError
 from super4dr_core.eval.images import psnr
 from super4dr_core.mapping import ops
 from super4dr_core.mapping.config import MapOptimizerConfig
 from super4dr_core.mapping.gaussians import Gaussians, Keyframe, init_gaussians
 from super4dr_core.mapping.losses import depth_loss, normal_loss, photometric_loss
+from super4dr_core.mapping.poses import PoseCorrections
 from super4dr_core.mapping.priors import PriorSet, ViewPriors, build_priors
-from super4dr_core.mapping.strategy import RadarGrowth, RefineContext, Vanilla3DGS, make_strategy
+from super4dr_core.mapping.strategy import (
+    RadarGrowth,
+    RefineContext,
+    Vanilla3DGS,
+    make_strategy,
+)
 
 __all__ = ["MapOptimizer", "OptimizedMap", "Progress", "scene_scale"]
 
@@ -55,6 +63,7 @@ class OptimizedMap:
     background: np.ndarray | None = None  # (C,) the colour behind the gaussians
     events: dict[str, int] = field(default_factory=dict)  # what the strategy did: cloned, split, pruned, ground...
     evaluations: list[dict[str, float]] = field(default_factory=list)  # held-out PSNR every `eval_every` steps
+    viewmats: np.ndarray | None = None  # (K, 4, 4) refined T_camera_world of every keyframe (pose refinement on)
 
 
 @dataclass(kw_only=True)
@@ -74,6 +83,7 @@ class _Run:
     bg_opt: torch.optim.Optimizer | None  # the learned background's
     strategy: Vanilla3DGS
     state: dict
+    poses: PoseCorrections | None  # the keyframes' pose corrections (None: off)
     rng: np.random.Generator
     decay: float  # of the means' learning rate per iteration
     t_start: float
@@ -179,11 +189,12 @@ class MapOptimizer:
             bg_opt = torch.optim.Adam([background], lr=1e-2)
         strategy = self.strategy()
         state = strategy.initialize_state(len(gs), scale)
+        poses = PoseCorrections(len(kfs), train, scale, c.poses, c.iterations) if c.poses.enabled else None
         t_loop = time.perf_counter()
         return _Run(kfs=kfs, train=train, test=test, targets=[torch.from_numpy(kf.image) for kf in kfs],
                     priors=priors, uses_priors=uses_priors, up=up, gs=gs, opts=opts, background=background,
                     bg_opt=bg_opt,
-                    strategy=strategy, state=state, rng=np.random.default_rng(c.seed),
+                    strategy=strategy, state=state, poses=poses, rng=np.random.default_rng(c.seed),
                     decay=0.01 ** (1.0 / max(c.iterations, 1)), t_start=t_start, t_loop=t_loop, t_last=t_loop)
 
     def _step(self, run: _Run, step: int, progress: Callable[[Progress], None] | None, progress_every: int) -> None:
@@ -198,9 +209,15 @@ class MapOptimizer:
         i = run.train[slot]
         kf = run.kfs[i]
         sh_deg = min(c.sh_degree, step // 500)
-        out = gs.render(kf.camera, backend=c.backend, sh_degree=sh_deg, background=run.background)
+        refine = run.poses is not None and run.poses.active(step)
+        viewmat = run.poses.viewmat(i, kf.camera) if refine else None
+        out = gs.render(kf.camera, backend=c.backend, sh_degree=sh_deg, background=run.background, viewmat=viewmat)
         loss = photometric_loss(out.rgb, run.targets[i], ssim_lambda=c.loss.ssim_lambda, gamma=c.loss.gamma)
-        view = run.priors.get(i, kf) if run.uses_priors else ViewPriors()
+        if refine:
+            loss = loss + run.poses.regularization([i])
+        # the sky's parallax test looks at the training views around this one (never at a held-out view)
+        near = [run.kfs[run.train[s]] for s in (slot - 2, slot - 1, slot + 1, slot + 2) if 0 <= s < len(run.train)]
+        view = run.priors.get(i, kf, near) if run.uses_priors else ViewPriors()
         if m.depth_normal_loss:
             not_sky = None if view.sky is None else torch.from_numpy(~view.sky)
             if view.depth is not None:
@@ -212,20 +229,27 @@ class MapOptimizer:
         run.strategy.step_pre_backward(out)
         loss.backward()
         if m.multiview:
-            loss_mv = self._multiview(gs, run.kfs, run.targets, run.train, slot, run.rng, sh_deg, run.background)
+            loss_mv = self._multiview(gs, run.kfs, run.targets, run.train, slot, run.rng, sh_deg, run.background,
+                                      run.poses if refine else None)
             loss = loss + loss_mv.detach() if loss_mv is not None else loss
+        if refine:  # the strategy's geometry (ground completion, sky votes) sees the view where it is rendered
+            kf = copy.copy(kf)
+            kf.camera = Camera(kf.camera.K, viewmat.detach().double().numpy(), kf.camera.width, kf.camera.height)
         ctx = RefineContext(kf, i, view.depth if m.ground_completion else None,
                             view.sky if m.sky_decoupling else None, run.up)
         with torch.no_grad():
             for o in [*run.opts.values(), *([run.bg_opt] if run.bg_opt is not None else [])]:
                 o.step()
                 o.zero_grad(set_to_none=True)
+            if refine:
+                run.poses.step()
         run.opts["means"].param_groups[0]["lr"] *= run.decay
         for k, v in run.strategy.step_post_backward(gs, run.opts, run.state, step, out, ctx).items():
             run.events[k] = run.events.get(k, 0) + v
         if c.eval_every and run.test and step % c.eval_every == 0:
-            run.evaluations.append({"iteration": step,
-                                    "test_psnr_db": self._heldout_psnr(gs, run.kfs, run.test, run.background)})
+            viewmats = None if run.poses is None else run.poses.refined_viewmats([k.camera for k in run.kfs])
+            run.evaluations.append({"iteration": step, "test_psnr_db": self._heldout_psnr(
+                gs, run.kfs, run.test, run.background, viewmats)})
             log.info("iteration %d: held-out PSNR %.2f dB", step, run.evaluations[-1]["test_psnr_db"])
         if step % progress_every == 0 or step == c.iterations:
             now = time.perf_counter()
@@ -254,19 +278,23 @@ class MapOptimizer:
             timings={"setup_s": run.t_loop - run.t_start, "optimize_s": optimize_s, "iterations": float(run.step),
                      "its_per_s": run.step / max(optimize_s, 1e-9)},
             history=run.history, cancelled=run.cancelled, background=run.background.detach().numpy().copy(),
-            events=run.events, evaluations=run.evaluations)
+            events=run.events, evaluations=run.evaluations,
+            viewmats=None if run.poses is None else run.poses.refined_viewmats([k.camera for k in run.kfs]))
 
-    def _heldout_psnr(self, gs: Gaussians, kfs: list[Keyframe], test: list[int], background: torch.Tensor) -> float:
-        """The mean PSNR of the held-out views as the gaussians render them now."""
+    def _heldout_psnr(self, gs: Gaussians, kfs: list[Keyframe], test: list[int], background: torch.Tensor,
+                      viewmats: np.ndarray | None = None) -> float:
+        """The mean PSNR of the held-out views as the gaussians render them now (at `viewmats`, when given)."""
         with torch.no_grad():
-            return float(np.mean([psnr(gs.render(kfs[i].camera, backend=self.config.backend,
-                                                 background=background.detach()).rgb.clamp(0, 1).numpy(), kfs[i].image)
-                                  for i in test]))
+            return float(np.mean([psnr(gs.render(
+                kfs[i].camera, backend=self.config.backend, background=background.detach(),
+                viewmat=None if viewmats is None else torch.from_numpy(viewmats[i]).float()).rgb.clamp(0, 1).numpy(),
+                kfs[i].image) for i in test]))
 
     def _multiview(self, gs: Gaussians, kfs, targets, train: list[int], slot: int, rng, sh_deg: int,
-                   background: torch.Tensor) -> torch.Tensor | None:
+                   background: torch.Tensor, poses: PoseCorrections | None = None) -> torch.Tensor | None:
         """Eq. 33's neighbour term: lambda_mvc / |W| sum_w L_c(view t + w), w in {-2L, -L, L, 2L} among the
-        training views (a random `multiview_views` of them per iteration), backpropagated view by view."""
+        training views (a random `multiview_views` of them per iteration), backpropagated view by view (into the
+        neighbours' pose corrections too, when `poses`)."""
         c = self.config
         L = c.loss.multiview_step
         cands = [slot + w for w in (-2 * L, -L, L, 2 * L) if 0 <= slot + w < len(train)]
@@ -276,21 +304,27 @@ class MapOptimizer:
         total = None
         for p in pick:
             j = train[cands[p]]
-            out = gs.render(kfs[j].camera, backend=c.backend, sh_degree=sh_deg, background=background)
+            viewmat = None if poses is None else poses.viewmat(j, kfs[j].camera)
+            out = gs.render(kfs[j].camera, backend=c.backend, sh_degree=sh_deg, background=background,
+                            viewmat=viewmat)
             lv = c.loss.multiview_lambda / len(pick) * photometric_loss(
                 out.rgb, targets[j], ssim_lambda=c.loss.ssim_lambda, gamma=c.loss.gamma)
+            if poses is not None:
+                lv = lv + poses.regularization([j])
             lv.backward()
             total = lv.detach() if total is None else total + lv.detach()
         return total
 
     def render_views(self, result: OptimizedMap, keyframes: list[Keyframe], indices: list[int]
                      ) -> list[tuple[np.ndarray, np.ndarray]]:
-        """(rendered, real) image pairs at the render resolution for keyframes `indices`."""
+        """(rendered, real) image pairs at the render resolution for keyframes `indices` (at the refined poses,
+        when the run refined them)."""
         pairs = []
         with torch.no_grad():
             for i in indices:
                 kf = keyframes[i].resized(self.config.width)
                 bg = None if result.background is None else torch.from_numpy(result.background)
-                out = result.gaussians.render(kf.camera, backend=self.config.backend, background=bg)
+                vm = None if result.viewmats is None else torch.from_numpy(result.viewmats[i]).float()
+                out = result.gaussians.render(kf.camera, backend=self.config.backend, background=bg, viewmat=vm)
                 pairs.append((out.rgb.clamp(0, 1).numpy(), kf.image))
         return pairs

@@ -1,7 +1,8 @@
 """One map-optimization job: optimize, evaluate, export. Shared by `super4dr optimize` and the map-optimizer node.
 
 The output folder holds gaussians.ply (3DGS layout), dense_map.ply (coloured centres of the non-sky gaussians),
-radar_map.ply (the input), renders/ (held-out views: rendered | real), metrics.json and config.yaml.
+radar_map.ply (the input), renders/ (held-out views: rendered | real), metrics.json and config.yaml; with pose
+refinement, keyframe_poses_refined.tum and keyframe_poses_input.tum (T_world_camera of every keyframe, TUM).
 """
 
 from __future__ import annotations
@@ -20,10 +21,13 @@ from super4dr_core.config import to_dict
 from super4dr_core.eval.images import psnr, ssim
 from super4dr_core.eval.maps import evaluate_maps_in_views
 from super4dr_core.io.ply import write_points_colors_ply, write_points_ply
+from super4dr_core.io.trajectory_files import write_tum
 from super4dr_core.mapping.config import ABLATION_STEPS, MapOptimizerConfig
 from super4dr_core.mapping.export import write_gaussians_ply, write_png
 from super4dr_core.mapping.inputs import MappingInput
 from super4dr_core.mapping.optimizer import MapOptimizer, OptimizedMap, Progress
+from super4dr_core.mapping.poses import pose_errors
+from super4dr_core.types import Trajectory
 
 __all__ = ["ablation", "evaluate", "format_ablation", "optimize_and_export"]
 
@@ -49,6 +53,11 @@ def evaluate(result: OptimizedMap, inp: MappingInput, optimizer: MapOptimizer) -
         out["test_ssim"] = float(np.mean([ssim(a, b) for a, b in pairs]))
     if result.evaluations:
         out["evaluations"] = result.evaluations
+    if inp.reference_poses is not None and len(inp.reference_poses) == len(inp.keyframes):
+        poses = {"input": np.stack([k.camera.T_world_camera for k in inp.keyframes])}
+        if result.viewmats is not None:
+            poses["refined"] = np.linalg.inv(result.viewmats)
+        out["keyframe_pose_error"] = {k: pose_errors(v, inp.reference_poses) for k, v in poses.items()}
     train = optimizer.render_views(result, inp.keyframes, result.train_indices[:: max(1, len(result.train_indices)
                                                                                         // 10)])
     out["train_psnr_db"] = float(np.mean([psnr(a, b) for a, b in train]))
@@ -71,6 +80,11 @@ def optimize_and_export(inp: MappingInput, config: MapOptimizerConfig, out_dir: 
     write_gaussians_ply(out / "gaussians.ply", result.gaussians.numpy())
     write_points_colors_ply(out / "dense_map.ply", result.dense_points, result.dense_colors)
     write_points_ply(out / "radar_map.ply", inp.points)
+    if result.viewmats is not None:
+        stamps = [k.stamp_ns for k in inp.keyframes]
+        write_tum(Trajectory(stamps, np.linalg.inv(result.viewmats)), out / "keyframe_poses_refined.tum")
+        write_tum(Trajectory(stamps, np.stack([k.camera.T_world_camera for k in inp.keyframes])),
+                  out / "keyframe_poses_input.tum")
     views = result.test_indices or result.train_indices
     pick = views[:: max(1, len(views) // max(renders, 1))][:renders]
     for i, (rendered, real) in zip(pick, optimizer.render_views(result, inp.keyframes, pick), strict=True):

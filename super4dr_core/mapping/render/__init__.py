@@ -57,11 +57,13 @@ def _gsplat_ok() -> bool:
 
 def render(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, opacities: torch.Tensor,
            colors: torch.Tensor, camera: Camera, *, backend: str = "numba",
-           background: torch.Tensor | None = None) -> RenderOutput:
-    """Render gaussians (means (N,3), quats (N,4) wxyz, scales (N,3), opacities (N,) in [0,1], colors (N,C))."""
+           background: torch.Tensor | None = None, viewmat: torch.Tensor | None = None) -> RenderOutput:
+    """Render gaussians (means (N,3), quats (N,4) wxyz, scales (N,3), opacities (N,) in [0,1], colors (N,C)).
+    `viewmat` (4, 4): T_camera_world in place of the camera's, e.g. a refined pose that takes gradients."""
     if backend not in BACKENDS:
         raise ConfigError(f"unknown render backend '{backend}' (choose from {', '.join(BACKENDS)})")
-    viewmat, K = camera.tensors(means.dtype, means.device)
+    own, K = camera.tensors(means.dtype, means.device)
+    viewmat = own if viewmat is None else viewmat.to(means)
     W, H = camera.width, camera.height
     C = colors.shape[1]
     if backend == "gsplat":
