@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 from scipy.spatial.transform import Rotation
+from test_render import scene
 
 from super4dr_core.camera import Camera
 from super4dr_core.config import from_dict
@@ -15,18 +16,6 @@ from super4dr_core.mapping.inputs import load_recording
 from super4dr_core.mapping.poses import PoseCorrections, pose_errors
 from super4dr_core.mapping.render import render
 from super4dr_core.mapping.run import optimize_and_export
-
-
-def scene(n: int, seed: int, dtype=torch.float64, W: int = 40, H: int = 32):
-    g = torch.Generator().manual_seed(seed)
-    means = torch.randn(n, 3, generator=g, dtype=dtype) * torch.tensor([1.5, 1.0, 0.5], dtype=dtype)
-    means = means + torch.tensor([0.0, 0.0, 6.0], dtype=dtype)
-    quats = torch.randn(n, 4, generator=g, dtype=dtype)
-    scales = torch.rand(n, 3, generator=g, dtype=dtype) * 0.3 + 0.05
-    opac = torch.rand(n, generator=g, dtype=dtype) * 0.6 + 0.2
-    cols = torch.rand(n, 3, generator=g, dtype=dtype)
-    K = np.array([[30.0, 0, W / 2], [0, 30.0, H / 2], [0, 0, 1]])
-    return means, quats, scales, opac, cols, Camera(K, np.eye(4), W, H)
 
 
 @pytest.mark.parametrize("backend", ["torch", "numba"])
