@@ -156,7 +156,8 @@ def _cmd_optimize(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO if not args.quiet else logging.WARNING, format="%(message)s")
     config = _config_with(MapOptimizerConfig, args.config, {
         "iterations": args.iterations, "backend": args.backend, "strategy": args.strategy, "width": args.width,
-        "seed": args.seed, "threads": args.threads, "eval_every": args.eval_every})
+        "seed": args.seed, "threads": args.threads, "eval_every": args.eval_every,
+        "poses.enabled": True if args.refine_poses else None})
     inp = load_mapping_input(args.bag, poses=args.poses, every=args.every, max_keyframes=args.max_keyframes,
                              progress=not args.quiet)
 
@@ -279,6 +280,8 @@ def build_parser() -> tuple[argparse.ArgumentParser, argparse._SubParsersAction]
     op.add_argument("--threads", type=int, default=None)
     op.add_argument("--eval-every", dest="eval_every", type=int, default=None,
                     help="held-out PSNR every n iterations (logged, and in metrics.json's evaluations)")
+    op.add_argument("--refine-poses", dest="refine_poses", action="store_true",
+                    help="refine each keyframe's camera pose with the map (poses.enabled; refined poses as TUM)")
     op.add_argument("--ablation", action="store_true", help="the module-by-module table (7 runs) instead of one run")
     op.add_argument("--quiet", action="store_true", help="no progress bar")
     op.set_defaults(func=_cmd_optimize)

@@ -3,6 +3,8 @@ differences), and the optimizer pulling perturbed keyframe poses of a simulated 
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -110,3 +112,14 @@ def test_refinement_pulls_perturbed_keyframe_poses_toward_the_truth(noisy_input,
     m_off, r_off = optimize_and_export(noisy_input, off, tmp_path / "off")
     assert r_off.viewmats is None and "refined" not in m_off["keyframe_pose_error"]
     assert not (tmp_path / "off" / "keyframe_poses_refined.tum").exists()
+
+
+def test_optimize_cli_refines_poses_on_request(street_recording, tmp_path, capsys):
+    from super4dr_core.cli import main
+
+    out = tmp_path / "opt"
+    assert main(["optimize", "--bag", str(street_recording(6.0, 3)), "--out", str(out), "--iterations", "3",
+                 "--poses", "ground_truth", "--refine-poses", "--quiet"]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(metrics["keyframe_pose_error"]) == {"input", "refined"}
+    assert (out / "keyframe_poses_refined.tum").exists() and (out / "keyframe_poses_input.tum").exists()
