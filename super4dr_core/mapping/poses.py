@@ -4,16 +4,18 @@ optimization and GS-SLAM systems do), so that posed images from a drifting odome
 Keyframe k's camera pose becomes T_world_camera C_k, with C_k = [exp([phi_k]x) | s rho_k] (a rotation vector
 phi_k in rad and a translation rho_k in units of the scene scale s, in the camera frame), zero at the start. The
 corrections are frozen for the first iterations (the gaussians settle on the odometry's poses first), take Adam
-steps whose rate decays over the run, and are pulled back toward the odometry by an L2 term. Each keyframe's correction is its own parameter,
-so one that was not rendered in an iteration gets no gradient and does not move (one shared tensor would keep
-moving on Adam's momentum). Held-out keyframes are never trained: they take their neighbours' corrections
-(interpolated in keyframe order), so that their renders see the same refined map.
+steps (at a constant rate unless `final_lr_fraction` < 1 decays it), and are pulled back toward the odometry by an
+L2 term. Each keyframe's correction is its own parameter, so one that was not rendered in an iteration gets no
+gradient and does not move (one shared tensor would keep moving on Adam's momentum). Held-out keyframes are never
+trained: they take their neighbours' corrections (interpolated in keyframe order), so that their renders see the
+same refined map.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import torch
+from scipy.spatial.transform import Rotation
 
 from super4dr_core.camera import Camera
 from super4dr_core.mapping.config import PoseRefineConfig
@@ -92,16 +94,12 @@ class PoseCorrections:
 
 
 def _rotvec_matrix(phi: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
     return Rotation.from_rotvec(phi).as_matrix()
 
 
 def pose_errors(T_world_camera: np.ndarray, reference: np.ndarray) -> dict[str, float]:
     """Keyframe pose errors (K, 4, 4) against reference poses (K, 4, 4), in the same world frame: absolute
     translation RMSE (m) and mean rotation (deg), and between consecutive keyframes (the relative motion)."""
-    from scipy.spatial.transform import Rotation
-
     est, ref = np.asarray(T_world_camera, np.float64), np.asarray(reference, np.float64)
     dt = np.linalg.norm(est[:, :3, 3] - ref[:, :3, 3], axis=1)
     dR = np.einsum("kji,kjl->kil", ref[:, :3, :3], est[:, :3, :3])
