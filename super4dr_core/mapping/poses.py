@@ -18,6 +18,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from super4dr_core.camera import Camera
+from super4dr_core.geometry import invert, se3_exp
 from super4dr_core.mapping.config import PoseRefineConfig
 
 __all__ = ["PoseCorrections", "pose_errors"]
@@ -84,17 +85,8 @@ class PoseCorrections:
 
     def refined_viewmats(self, cameras: list[Camera]) -> np.ndarray:
         """(n, 4, 4) refined T_camera_world of every keyframe (held-out ones from their neighbours' corrections)."""
-        out = []
-        for cam, d in zip(cameras, self.deltas(), strict=True):
-            C = np.eye(4)
-            C[:3, :3] = _rotvec_matrix(d[:3])
-            C[:3, 3] = self.scale * d[3:]
-            out.append(np.linalg.inv(C) @ cam.viewmat)
-        return np.stack(out)
-
-
-def _rotvec_matrix(phi: np.ndarray) -> np.ndarray:
-    return Rotation.from_rotvec(phi).as_matrix()
+        return np.stack([invert(se3_exp(np.concatenate([self.scale * d[3:], d[:3]]))) @ cam.viewmat
+                         for cam, d in zip(cameras, self.deltas(), strict=True)])
 
 
 def pose_errors(T_world_camera: np.ndarray, reference: np.ndarray) -> dict[str, float]:
