@@ -186,6 +186,8 @@ def _replay(demo: _Demo, probe: Any, odom: Any, mapper: Any) -> None:
     if not probe.spin_until(lambda: probe.matched("/odom") > 0, 30):
         raise NodeNotReady(f"odom_node is ready but /odom did not connect in 30 s; its last log lines:\n"
                            f"{log_tail(out / 'odom_node.log')}")
+    if mapper is not None:
+        _wait_odom_connected(probe, out)
     t = time.monotonic()
     # with both nodes on the radar topic, the replay starts once it has matched the two
     replay = subprocess.Popen([str(Path(sys.prefix) / "bin" / "super4dr"), "replay", str(demo.bag),
@@ -197,6 +199,33 @@ def _replay(demo: _Demo, probe: Any, odom: Any, mapper: Any) -> None:
     demo.timings["replay + online odometry"] = time.monotonic() - t
     saved = probe.trigger("/super4dr_odometry/save_map")
     print(f"demo: {saved.message}")
+
+
+def _wait_odom_connected(probe: Any, out: Path, timeout_s: float = 30.0) -> None:
+    """Until both ends of the map optimizer's `/odom` say they are matched: odom_node's publisher with the probe
+    and the map optimizer (`odom_subscribers`), the map optimizer's subscription with odom_node (`odom_publishers`),
+    both on /diagnostics. Each node's discovery of the other is its own: the probe's match says nothing
+    of it, and the poses published before it would be lost to the keyframes."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    seen = {"odom_subscribers": 0, "odom_publishers": 0}
+
+    def note(msg: Any) -> None:
+        for st in msg.status:
+            for kv in st.values:
+                if kv.key in seen and kv.value.isdigit():
+                    seen[kv.key] = int(kv.value)
+
+    sub = probe.node.create_subscription(DiagnosticArray, "/diagnostics", note, 10)  # both nodes report there
+    try:
+        ok = probe.spin_until(lambda: seen["odom_subscribers"] >= 2 and seen["odom_publishers"] >= 1, timeout_s)
+    finally:
+        probe.node.destroy_subscription(sub)
+    if not ok:
+        raise NodeNotReady(f"/odom between odom_node and map_optimizer_node did not connect in {timeout_s:.0f} s "
+                           f"(odom_node: {seen['odom_subscribers']} subscribers of 2, map optimizer: "
+                           f"{seen['odom_publishers']} publishers of 1); the map optimizer's last log lines:\n"
+                           f"{log_tail(out / 'map_optimizer_node.log')}")
 
 
 def _collect_map(demo: _Demo, probe: Any) -> None:

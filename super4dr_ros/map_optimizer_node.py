@@ -6,9 +6,9 @@ Subscribes `radar/points` (PointCloud2), `odom` (Odometry, T_odom_base), `camera
 `~/optimize` starts a job in a worker thread and answers at once with the job id and output folder;
 `~/cancel` stops the running job (what it has is exported). Topics: `~/status` (diagnostic_msgs/DiagnosticArray,
 one status with key-values state, iteration, iterations, loss, psnr_db, gaussians, its_per_s, eta_s, keyframes,
-output_dir, ...) every `status_period_s`, the same status on `/diagnostics` (level WARN / ERROR with the reason:
-no input, disk low, job failed); `~/optimized_map` (PointCloud2 x y z rgb in the odom frame, transient-local)
-when a job completes.
+output_dir, odom_publishers (matched with `odom`), ...) every `status_period_s`, the same status on `/diagnostics`
+(level WARN / ERROR with the reason: no input, disk low, job failed); `~/optimized_map` (PointCloud2 x y z rgb in
+the odom frame, transient-local) when a job completes.
 """
 
 from __future__ import annotations
@@ -73,7 +73,7 @@ class MapOptimizerNode(Node):
         self._jobs_started = self._existing_jobs()
         in_qos = input_qos(c.input.qos)
         self.create_subscription(PointCloud2, "radar/points", self.on_cloud, in_qos)
-        self.create_subscription(Odometry, "odom", self.on_odom, QoSProfile(depth=200))
+        self.odom_sub = self.create_subscription(Odometry, "odom", self.on_odom, QoSProfile(depth=200))
         self.create_subscription(CameraInfo, "camera/camera_info", self.on_info, in_qos)
         if c.input.image_transport in ("raw", "both"):
             self.create_subscription(Image, "camera/image_raw", self.on_image, in_qos)
@@ -187,7 +187,8 @@ class MapOptimizerNode(Node):
         g = self.gatherer.stats
         values = {"keyframes_gathered": g.keyframes, "scans_gathered": g.scans, "dropped": g.dropped,
                   "spool_bytes": self.spool.bytes, "spool_dropped_scans": self.spool.dropped_scans,
-                  "spool_dropped_keyframes": self.spool.dropped_keyframes}
+                  "spool_dropped_keyframes": self.spool.dropped_keyframes,
+                  "odom_publishers": self.odom_sub.get_publisher_count()}
         state = "idle"
         level, reasons = self._health(values)
         if self.job is not None:

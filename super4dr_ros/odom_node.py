@@ -173,7 +173,8 @@ class OdomNode(Node):
             ("received", skips.received), ("skipped", skips.skipped), ("skipped_per_s", new),
             ("out_of_order", self._out_of_order),
             ("scans_last_s", len(timings)), ("max_ms_to_odom", f"{odom_ms:.1f}"), ("max_ms_per_scan", f"{scan_ms:.1f}"),
-            ("topic", topic), ("qos", self.config.input.qos))]
+            ("topic", topic), ("qos", self.config.input.qos),
+            ("odom_subscribers", self.odom_pub.get_subscription_count()))]
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()
         array.header.frame_id = self.config.frames.base
