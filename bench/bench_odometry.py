@@ -1,6 +1,8 @@
-"""Benchmark: our geometric odometry, the learned estimator (network step refined by the registration, keeping
-the network's rotation (`learned`, the default) or the registration's (`learned_reg`), and the network alone) and KISS-ICP (Python API, frame-to-map, voxel 0.5 m, max range 100 m) on the same frames of every
-bag in a data folder, in one process. Prints a table and writes JSON.
+"""Benchmark: our geometric odometry (6-DoF, and `registration.planar`: yaw and x, y steps, `geometric_planar`),
+the learned estimator (network step refined by the registration, keeping the network's rotation (`learned`, the
+default) or the registration's (`learned_reg`; `learned_reg_planar` with the planar registration), and the network
+alone) and KISS-ICP (Python API, frame-to-map, voxel 0.5 m, max range 100 m) on the same frames of every bag in a
+data folder, in one process. Prints a table and writes JSON.
 
     python bench/bench_odometry.py --data ../shared/data/vod_radar_xyz [--model CKPT] [--out out/bench/odometry.json]
 
@@ -33,7 +35,7 @@ def find_bags(data: Path) -> list[Path]:
     return sorted(p.parent for p in data.glob("*/metadata.yaml"))
 
 
-def run_ours(scans, model: str = "", refine: bool = True, rotation: str = "network"
+def run_ours(scans, model: str = "", refine: bool = True, rotation: str = "network", planar: bool = False
              ) -> tuple[np.ndarray, list[float]]:
     from super4dr_core.config import from_dict
     from super4dr_core.odometry import OdometryConfig
@@ -41,7 +43,7 @@ def run_ours(scans, model: str = "", refine: bool = True, rotation: str = "netwo
 
     warm_up(["odometry"])
     model_cfg = {"path": model, "refine": refine, "rotation": rotation}
-    odo = RadarOdometry(from_dict(OdometryConfig, {"model": model_cfg}))
+    odo = RadarOdometry(from_dict(OdometryConfig, {"model": model_cfg, "registration": {"planar": planar}}))
     poses, times = [], []
     for s in scans:
         t0 = time.perf_counter()
@@ -85,11 +87,13 @@ def main() -> int:
         with BagReader(bag_path) as bag:
             recordings.append((bag_path.name, list(bag.radar_scans(args.topic)),
                                Trajectory(*bag.odometry(args.gt_topic))))
-    methods = {"geometric": run_ours}
+    methods = {"geometric": run_ours, "geometric_planar": lambda scans: run_ours(scans, planar=True)}
     model = args.model or (str(SHIPPED) if SHIPPED.exists() else "")
     if model:
         methods["learned"] = lambda scans: run_ours(scans, model, refine=True)
         methods["learned_reg"] = lambda scans: run_ours(scans, model, refine=True, rotation="registration")
+        methods["learned_reg_planar"] = lambda scans: run_ours(scans, model, refine=True, rotation="registration",
+                                                               planar=True)
         methods["network"] = lambda scans: run_ours(scans, model, refine=False)
     methods["kiss"] = run_kiss  # last: its TBB worker threads outlive each call and would compete
     rows = [{"bag": name, "frames": len(scans)} for name, scans, _ in recordings]
@@ -101,12 +105,12 @@ def main() -> int:
                          "ms_median": 1000 * float(np.median(times)), "ms_p99": 1000 * float(np.percentile(times, 99))}
     keys = ("t_rel", "r_rel", "ate_m", "ms_median", "ms_p99")
     mean = {n: {k: float(np.mean([r[n][k] for r in rows])) for k in keys} for n in methods}
-    hdr = f"{'bag':14s} {'frames':>6s} {'method':>10s} | " + " ".join(f"{k:>10s}" for k in keys)
+    hdr = f"{'bag':14s} {'frames':>6s} {'method':>18s} | " + " ".join(f"{k:>10s}" for k in keys)
     print(hdr)
     print("-" * len(hdr))
     for r in rows + [{"bag": "MEAN", "frames": sum(r["frames"] for r in rows), **mean}]:
         for n in methods:
-            print(f"{r['bag']:14s} {r['frames']:6d} {n:>10s} | " + " ".join(f"{r[n][k]:10.4f}" for k in keys))
+            print(f"{r['bag']:14s} {r['frames']:6d} {n:>18s} | " + " ".join(f"{r[n][k]:10.4f}" for k in keys))
     ratios = {n: {k: mean[n][k] / mean["kiss"][k] for k in keys} for n in methods if n != "kiss"}
     for n, rs in ratios.items():
         print(f"ratio {n}/KISS: " + ", ".join(f"{k} {v:.2f}x" for k, v in rs.items()))

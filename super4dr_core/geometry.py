@@ -83,6 +83,18 @@ def with_yaw_of(R_tilt: np.ndarray, R_yaw: np.ndarray) -> np.ndarray:
     return Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_matrix()
 
 
+def planar_part(T: np.ndarray) -> np.ndarray:
+    """The yaw (about z, ZYX Euler) and the x, y translation of poses T (..., 4, 4): a step of a ground vehicle
+    with its roll, pitch and height change removed."""
+    T = np.asarray(T, dtype=np.float64)
+    flat = T.reshape(-1, 4, 4)
+    out = np.repeat(np.eye(4)[None], len(flat), axis=0)
+    yaw = Rotation.from_matrix(flat[:, :3, :3]).as_euler("ZYX")[:, :1]
+    out[:, :3, :3] = Rotation.from_euler("Z", yaw).as_matrix()
+    out[:, :2, 3] = flat[:, :2, 3]
+    return out.reshape(T.shape)
+
+
 def se3_exp(xi: np.ndarray) -> np.ndarray:
     """Pose from a twist (6,) = (translation, rotation vector), first-order translation coupling."""
     T = np.eye(4)

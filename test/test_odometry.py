@@ -106,6 +106,24 @@ def test_real_vod_sequence(vod_bag):
     assert evaluate_odometry(gt, Trajectory(odo.stamps_ns, half)).t_rel > 0.4
 
 
+def test_planar_registration_on_real_vod(vod_bag):
+    """registration.planar: every step keeps only its yaw and x, y; on vod_delft_23 (level streets) the rotation
+    drift falls (measured r_rel 0.041 -> 0.027 deg/m, t_rel 0.028 -> 0.030)."""
+    from super4dr_core.config import from_dict
+    from super4dr_core.geometry import planar_part
+
+    with BagReader(vod_bag) as bag:
+        scans = list(bag.radar_scans("/radar/points"))
+        gt = Trajectory(*bag.odometry("/ground_truth/odom"))
+    metrics = {}
+    for planar in (False, True):
+        odo, est = _run(scans, from_dict(OdometryConfig, {"registration": {"planar": planar}}))
+        metrics[planar] = evaluate_odometry(gt, Trajectory(odo.stamps_ns, est))
+    steps = np.linalg.inv(est[:-1]) @ est[1:]
+    np.testing.assert_allclose(steps, planar_part(steps), atol=1e-9)
+    assert metrics[True].r_rel < 0.8 * metrics[False].r_rel and metrics[True].t_rel < 1.15 * metrics[False].t_rel
+
+
 def test_reset_clears_state():
     scans, _ = synthetic.scans(10)
     odo, _ = _run(scans)

@@ -63,6 +63,10 @@ class RegistrationConfig:
     # uncertainty a step carried by the constant-velocity model adds (skipped scans, failed registrations): std
     # of x y z (m/s) roll pitch yaw (deg/s) of the velocity, times the time since the last scan (>= 0.1 s)
     motion_model_std: tuple[float, ...] = (1.0, 1.0, 0.3, 2.0, 2.0, 5.0)
+    # each registered step reduced to its yaw and x, y in the frame the registration works in (the radar's, the
+    # base's with extrinsics): for ground vehicles on level ground, whose radar's narrow elevation makes roll,
+    # pitch and height the noisiest part of a step; slopes are then not tracked (height and tilt keep the first)
+    planar: bool = False
 
     def validate(self) -> None:
         if self.max_iterations < 1 or self.local_map_scans < 1:

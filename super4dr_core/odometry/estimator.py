@@ -11,6 +11,7 @@ from super4dr_core.geometry import (
     adjoint,
     invert,
     orthonormalized,
+    planar_part,
     rotation_angle_rad,
     se3_exp,
     se3_log,
@@ -337,6 +338,8 @@ class RadarOdometry:
                 T[:3, :3] = R_last @ with_yaw_of(R_last.T @ T[:3, :3], R_last.T @ T_pred[:3, :3])
             else:  # the registration's translation under the network's (planar) rotation
                 T[:3, :3] = T_pred[:3, :3]
+        if reg_cfg.planar:
+            T = self.last_pose @ planar_part(invert(self.last_pose) @ T)
         message = ""
         if ego is not None and ego.valid and dt > 0:
             T, message = self._fuse_doppler(T, result.covariance[:3, :3], ego, dt)
