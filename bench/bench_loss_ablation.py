@@ -25,8 +25,8 @@ from super4dr_core.config import from_dict, load_yaml, to_dict  # noqa: E402
 from super4dr_core.odometry.train import (  # noqa: E402
     TrainConfig,
     load_sequence,
-    needs_teacher_poses,
     save_untrained,
+    teacher_of,
     train,
 )
 
@@ -93,7 +93,7 @@ def main() -> int:
                 data["losses"][term] = term in terms
             data["losses"]["clusters"] = "no_clusters" not in terms
             cfg = from_dict(TrainConfig, data)
-            seqs = [load_sequence(b, cfg.network, gt_topic=None, teacher=needs_teacher_poses(cfg))
+            seqs = [load_sequence(b, cfg.network, gt_topic=None, teacher=teacher_of(cfg))
                     for b in bags if b.name != args.holdout]
             ckpt = Path(tmp) / "ckpt.pt"
             ckpt.unlink(missing_ok=True)

@@ -7,7 +7,7 @@ augmentation) is run once per seed, and each fold's untrained network of that se
 evaluated too: the per-seed means, their spread over seeds, and the gain of training over its own start (trained
 minus untrained, per seed) against that spread. Slow: about 5 x 4 min per seed on two cores.
 
-    python bench/bench_odometry_loo.py [--data ../shared/data/vod_radar_xyz] [--seeds 0 1 2]
+    python bench/bench_odometry_loo.py [--data ../shared/data/vod_radar_xyz] [--seeds 0 1 2] [--config YAML]
                                        [--out out/bench/odometry_loo.json]
 """
 
@@ -29,8 +29,8 @@ from super4dr_core.config import load_yaml  # noqa: E402
 from super4dr_core.odometry.train import (  # noqa: E402
     TrainConfig,
     load_sequence,
-    needs_teacher_poses,
     save_untrained,
+    teacher_of,
     train,
 )
 
@@ -61,18 +61,19 @@ def main() -> int:
     ap.add_argument("--data", type=Path, default=Path("../shared/data/vod_radar_xyz"))
     ap.add_argument("--out", type=Path, default=Path("out/bench/odometry_loo.json"))
     ap.add_argument("--seeds", type=int, nargs="+", default=[0], help="training seeds (default: the recipe's 0)")
+    ap.add_argument("--config", type=Path, default=CONFIG, help="training config (default: the shipped recipe's)")
     args = ap.parse_args()
     bags = sorted(p.parent for p in args.data.glob("*/metadata.yaml"))
     if len(bags) < 2:
         print(f"fewer than two rosbag2 recordings under {args.data}: nothing to benchmark", file=sys.stderr)
         return 0
-    cfg = load_yaml(TrainConfig, CONFIG)
-    seqs = {b.name: load_sequence(b, cfg.network, gt_topic=None, teacher=needs_teacher_poses(cfg)) for b in bags}
+    cfg = load_yaml(TrainConfig, args.config)
+    seqs = {b.name: load_sequence(b, cfg.network, gt_topic=None, teacher=teacher_of(cfg)) for b in bags}
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for seed in args.seeds:
             for held in bags:
-                cfg = load_yaml(TrainConfig, CONFIG)
+                cfg = load_yaml(TrainConfig, args.config)
                 cfg.seed = seed
                 start, ckpt = Path(tmp) / f"untrained_{seed}.pt", Path(tmp) / f"without_{held.name}_{seed}.pt"
                 save_untrained(cfg, start)
@@ -90,7 +91,7 @@ def main() -> int:
         print(f"{part:9s} over seeds: " + ", ".join(f"{k} {v['mean']:.4f} +- {v['std']:.4f} (range {v['range']:.4f})"
                                                     for k, v in summary[part].items()))
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"config": str(CONFIG), "seeds": args.seeds, "folds": rows, **summary},
+    args.out.write_text(json.dumps({"config": str(args.config), "seeds": args.seeds, "folds": rows, **summary},
                                    indent=2))
     print(f"wrote {args.out}")
     return 0

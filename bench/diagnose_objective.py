@@ -139,7 +139,7 @@ def main() -> int:
     rows = []
     with torch.no_grad():
         for bag in sorted(p for p in args.data.iterdir() if p.is_dir()):
-            seq = load_sequence(bag, config.network, teacher=True)
+            seq = load_sequence(bag, config.network, teacher=config.teacher)
             rows += diagnose_sequence(seq, nets, config, objective, np.random.default_rng(0), args.windows,
                                       args.target_poses)
             print(f"{bag.name}: {len(rows)} rows", flush=True)

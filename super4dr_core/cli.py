@@ -112,13 +112,13 @@ def _cmd_train(args: argparse.Namespace) -> int:
     # deferred: the subcommand's own stack (see _cmd_odometry)
     import logging
 
-    from super4dr_core.odometry.train import TrainConfig, load_sequence, needs_teacher_poses, train
+    from super4dr_core.odometry.train import TrainConfig, load_sequence, teacher_of, train
 
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     config = _config_with(TrainConfig, args.config, {
         "epochs": args.epochs, "batch_size": args.batch_size, "seed": args.seed, "threads": args.threads,
         "network.n_points": args.points, "network.use_features": True if args.features else None})
-    teacher = needs_teacher_poses(config)
+    teacher = teacher_of(config)
     train_seqs = [load_sequence(b, config.network, topic=args.topic, gt_topic=None, teacher=teacher)
                   for b in args.bag]
     val_seqs = [load_sequence(b, config.network, topic=args.topic, gt_topic=args.gt_topic) for b in args.val_bag]

@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 
 import torch
 
+from super4dr_core.errors import ConfigError
 from super4dr_core.odometry.kabsch import transform, weighted_kabsch
 
 __all__ = [
@@ -129,17 +130,18 @@ def teacher_pose(R: torch.Tensor, t: torch.Tensor, src: torch.Tensor, tgt: torch
 
 def teacher_guidance_loss(R: torch.Tensor, t: torch.Tensor, src: torch.Tensor, tgt: torch.Tensor, *,
                           sigma: float = 0.5, iterations: int = 1,
-                          teacher: tuple[torch.Tensor, torch.Tensor] | None = None, rotation_weight: float = 1.0
-                          ) -> tuple[torch.Tensor, torch.Tensor]:
+                          teacher: tuple[torch.Tensor, torch.Tensor] | None = None, rotation_weight: float = 1.0,
+                          selection: str = "cs") -> tuple[torch.Tensor, torch.Tensor]:
     """L_tg (Eq. 12-15): L1 to the teacher pose where the teacher aligns the GMMs better (mask M); returns
     (loss, M (B,)) so that L_ga can take over where M = 0. The teacher is the distance-weighted Kabsch refinement
     of the prediction (the paper), or a given pose (`teacher`, e.g. from the geometric odometry of the sequence).
-    `rotation_weight` scales the rotation's L1 (1: Eq. 15; a lever arm in metres puts both in metres at range)."""
+    `rotation_weight` scales the rotation's L1 (1: Eq. 15; a lever arm in metres puts both in metres at range).
+    `selection` "always": M = 1 (a teacher known to be better than the student's own alignment, e.g. non-causal)."""
     R_tg, t_tg = teacher if teacher is not None else teacher_pose(R, t, src, tgt, iterations)
     with torch.no_grad():
         g_pred = cauchy_schwarz_divergence(transform(R, t, src), tgt, sigma)
         g_tg = cauchy_schwarz_divergence(transform(R_tg, t_tg, src), tgt, sigma)
-        M = (g_pred > g_tg).to(R.dtype)
+        M = (g_pred > g_tg).to(R.dtype) if selection == "cs" else torch.ones_like(g_pred)
     l1 = rotation_weight * (R - R_tg).abs().sum(dim=(-1, -2)) + (t - t_tg).abs().sum(-1)
     return (M * l1).mean(), M
 
@@ -201,11 +203,19 @@ class LossConfig:
     # geometric teacher; still no labels), where the sequences provide it
     teacher: str = "kabsch"
     tg_rotation_weight: float = 1.0  # x the rotation's L1 in L_tg (1: the paper's Eq. 15)
+    # where L_tg applies: "cs", where the teacher aligns the GMMs better than the prediction (the paper's mask M,
+    # L_ga elsewhere); "always", every step (for a teacher better than the student's alignment, e.g. non-causal)
+    tg_selection: str = "cs"
     cm_weight: float = 1.0
     cm_decay: float = 0.9  # per epoch
     eps_rot: float = 0.01
     eps_trans: float = 0.1
     weights: dict[str, float] = field(default_factory=dict)  # optional per-term multipliers
+
+    def validate(self) -> None:
+        if self.teacher not in ("kabsch", "odometry") or self.tg_selection not in ("cs", "always"):
+            raise ConfigError(f"losses: teacher must be kabsch or odometry ({self.teacher!r}), tg_selection cs or "
+                              f"always ({self.tg_selection!r})")
 
 
 class SelfSupervisedObjective:
@@ -232,7 +242,8 @@ class SelfSupervisedObjective:
             terms["tg"], M = teacher_guidance_loss(R, t, src, tgt, sigma=c.sigma_gmm,
                                                    iterations=c.teacher_iterations,
                                                    teacher=teacher if c.teacher == "odometry" else None,
-                                                   rotation_weight=c.tg_rotation_weight)
+                                                   rotation_weight=c.tg_rotation_weight,
+                                                   selection=c.tg_selection)
         if c.ga:
             g = cauchy_schwarz_divergence(moved, tgt, c.sigma_gmm)
             terms["ga"] = ((1.0 - M) * g).mean() if c.tg else g.mean()

@@ -25,14 +25,14 @@ from super4dr_core.eval.trajectory import evaluate_odometry
 from super4dr_core.io.bags import BagReader
 from super4dr_core.odometry.checkpoint import build_checkpoint, read_checkpoint
 from super4dr_core.odometry.config import NetworkConfig
-from super4dr_core.odometry.estimator import RadarOdometry
 from super4dr_core.odometry.losses import LossConfig, SelfSupervisedObjective
 from super4dr_core.odometry.network import RadarOdometryNet, batch_scans, gather_encodings
 from super4dr_core.odometry.scans import PreparedScan, build_target, prepare_scan
+from super4dr_core.odometry.teacher import TeacherConfig, teacher_poses
 from super4dr_core.types import Trajectory
 
-__all__ = ["Sequence", "TrainConfig", "best_checkpoint_path", "load_sequence", "needs_teacher_poses",
-           "prepare_sequence", "save_untrained", "train"]
+__all__ = ["Sequence", "TrainConfig", "best_checkpoint_path", "load_sequence", "prepare_sequence", "save_untrained",
+           "teacher_of", "train"]
 
 log = logging.getLogger(__name__)
 
@@ -54,6 +54,8 @@ class TrainConfig:
     patience: int = 0
     network: NetworkConfig = field(default_factory=NetworkConfig)
     losses: LossConfig = field(default_factory=LossConfig)
+    # the geometric odometry's poses of the training sequences (L_tg's steps, the submap targets' poses)
+    teacher: TeacherConfig = field(default_factory=TeacherConfig)
 
     def validate(self) -> None:
         if self.epochs < 1 or self.batch_size < 1 or self.segment_length < 2 or self.segment_stride < 1:
@@ -68,23 +70,23 @@ class Sequence:
 
 
 def prepare_sequence(name: str, scans: Iterable, config: NetworkConfig, *, gt=None, seed: int = 0,
-                     teacher: bool = False) -> Sequence:
+                     teacher: TeacherConfig | bool = False) -> Sequence:
     """Prepare radar scans (RadarScan, in time order: height filter, DBSCAN, FPS) into a Sequence; with
-    `teacher`, the geometric odometry's pose of every scan (for L_tg and the submap targets, no labels). `gt` (a
-    Trajectory) is only for validation."""
+    `teacher` (True: the default TeacherConfig, causal), the geometric odometry's pose of every scan (for L_tg and
+    the submap targets, no labels). `gt` (a Trajectory) is only for validation."""
     rng = np.random.default_rng(seed)
-    odometry = RadarOdometry() if teacher else None
-    prepared = []
-    for s in scans:
-        p = prepare_scan(s.xyz, s.rrv, s.rcs, config, rng, s.stamp_ns)
-        if odometry is not None:
-            p.teacher_pose = odometry.register_scan(s)
-        prepared.append(p)
+    scans = list(scans)
+    prepared = [prepare_scan(s.xyz, s.rrv, s.rcs, config, rng, s.stamp_ns) for s in scans]
+    if teacher is not False:
+        poses = teacher_poses(scans, TeacherConfig() if teacher is True else teacher)
+        for p, pose in zip(prepared, poses, strict=True):
+            p.teacher_pose = pose
     return Sequence(name, prepared, gt)
 
 
 def load_sequence(bag: str | Path, config: NetworkConfig, *, topic: str = "/radar/points",
-                  gt_topic: str | None = "/ground_truth/odom", seed: int = 0, teacher: bool = False) -> Sequence:
+                  gt_topic: str | None = "/ground_truth/odom", seed: int = 0,
+                  teacher: TeacherConfig | bool = False) -> Sequence:
     """`prepare_sequence` of every scan of a bag, with the bag's ground truth when it has one (validation only)."""
     with BagReader(bag) as reader:
         gt = None
@@ -93,10 +95,11 @@ def load_sequence(bag: str | Path, config: NetworkConfig, *, topic: str = "/rada
         return prepare_sequence(Path(bag).name, reader.radar_scans(topic), config, gt=gt, seed=seed, teacher=teacher)
 
 
-def needs_teacher_poses(config: TrainConfig) -> bool:
-    """Whether training needs the geometric odometry's poses of every scan (`load_sequence(teacher=True)`): for
-    the L_tg teacher and for posing submap targets (no labels either way)."""
-    return config.losses.teacher == "odometry" or config.network.target_scans > 1
+def teacher_of(config: TrainConfig) -> TeacherConfig | bool:
+    """What `load_sequence(teacher=...)` needs for this training: its TeacherConfig when it uses the geometric
+    odometry's poses of every scan (the L_tg teacher, posing submap targets; no labels either way), else False."""
+    needed = config.losses.teacher == "odometry" or config.network.target_scans > 1
+    return config.teacher if needed else False
 
 
 def _segments(seqs: list[Sequence], length: int, stride: int) -> list[tuple[int, int]]:
