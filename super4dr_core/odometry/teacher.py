@@ -66,7 +66,8 @@ def _mean_steps(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def teacher_poses(scans: Sequence[RadarScan], config: TeacherConfig | None = None,
                   odometry: OdometryConfig | None = None) -> np.ndarray:
     """T_odom_radar (K, 4, 4) of every scan (in time order) from the geometric odometry, per `config`; the
-    backward run sees the scans in reverse with mirrored stamps (its motion model runs backwards in time)."""
+    backward run sees the scans in reverse with mirrored stamps and negated radial velocities (time runs backwards
+    for it: its motion model and its Doppler velocity)."""
     config = config or TeacherConfig()
     config.validate()
     if not scans:
@@ -77,7 +78,8 @@ def teacher_poses(scans: Sequence[RadarScan], config: TeacherConfig | None = Non
     steps = _steps(forward)
     if config.smoothing == "forward_backward":
         t0, t1 = scans[0].stamp_ns, scans[-1].stamp_ns
-        mirrored = [replace(s, stamp_ns=int(t0 + t1 - s.stamp_ns)) for s in reversed(scans)]
+        mirrored = [replace(s, stamp_ns=int(t0 + t1 - s.stamp_ns), rrv=None if s.rrv is None else -s.rrv)
+                    for s in reversed(scans)]
         backward = _run(mirrored, odometry)[::-1]  # back in time order: T_odom'_radar, another odom frame
         steps = _mean_steps(steps, _steps(backward))
     if config.planar:
