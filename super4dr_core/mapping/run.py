@@ -54,14 +54,20 @@ def evaluate(result: OptimizedMap, inp: MappingInput, optimizer: MapOptimizer) -
     if result.evaluations:
         out["evaluations"] = result.evaluations
     if inp.reference_poses is not None and len(inp.reference_poses) == len(inp.keyframes):
-        poses = {"input": np.stack([k.camera.T_world_camera for k in inp.keyframes])}
-        if result.viewmats is not None:
-            poses["refined"] = np.linalg.inv(result.viewmats)
-        out["keyframe_pose_error"] = {k: pose_errors(v, inp.reference_poses) for k, v in poses.items()}
+        out["keyframe_pose_error"] = {k: pose_errors(v, inp.reference_poses)
+                                      for k, v in keyframe_poses(result, inp.keyframes).items()}
     train = optimizer.render_views(result, inp.keyframes, result.train_indices[:: max(1, len(result.train_indices)
                                                                                         // 10)])
     out["train_psnr_db"] = float(np.mean([psnr(a, b) for a, b in train]))
     return out
+
+
+def keyframe_poses(result: OptimizedMap, keyframes: list) -> dict[str, np.ndarray]:
+    """T_world_camera (K, 4, 4) of every keyframe as given ("input") and, after pose refinement, as refined."""
+    poses = {"input": np.stack([k.camera.T_world_camera for k in keyframes])}
+    if result.viewmats is not None:
+        poses["refined"] = np.linalg.inv(result.viewmats)
+    return poses
 
 
 def optimize_and_export(inp: MappingInput, config: MapOptimizerConfig, out_dir: str | Path, *,
@@ -82,9 +88,8 @@ def optimize_and_export(inp: MappingInput, config: MapOptimizerConfig, out_dir: 
     write_points_ply(out / "radar_map.ply", inp.points)
     if result.viewmats is not None:
         stamps = [k.stamp_ns for k in inp.keyframes]
-        write_tum(Trajectory(stamps, np.linalg.inv(result.viewmats)), out / "keyframe_poses_refined.tum")
-        write_tum(Trajectory(stamps, np.stack([k.camera.T_world_camera for k in inp.keyframes])),
-                  out / "keyframe_poses_input.tum")
+        for name, poses in keyframe_poses(result, inp.keyframes).items():
+            write_tum(Trajectory(stamps, poses), out / f"keyframe_poses_{name}.tum")
     views = result.test_indices or result.train_indices
     pick = views[:: max(1, len(views) // max(renders, 1))][:renders]
     for i, (rendered, real) in zip(pick, optimizer.render_views(result, inp.keyframes, pick), strict=True):
