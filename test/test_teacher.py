@@ -86,3 +86,15 @@ def test_teacher_and_selection_settings_are_checked_and_always_selects_every_ste
     loss_all, M_all = teacher_guidance_loss(R, t, src, src.clone(), teacher=teacher, selection="always")
     assert M_cs.sum() == 0 and float(loss_cs) == 0.0
     assert M_all.tolist() == [1.0, 1.0] and float(loss_all) == pytest.approx(0.5)
+
+
+def test_distillation_recipe_loads():
+    from pathlib import Path
+
+    import super4dr_core.odometry as odometry_pkg
+    from super4dr_core.config import load_yaml
+    from super4dr_core.odometry.train import TrainConfig, teacher_of
+
+    cfg = load_yaml(TrainConfig, Path(odometry_pkg.__file__).parent / "models" / "train_vod_xyz_distill.yaml")
+    assert teacher_of(cfg) == TeacherConfig("forward_backward", True)
+    assert cfg.losses.tg_selection == "always" and not (cfg.losses.cd or cfg.losses.ga or cfg.losses.cm)
