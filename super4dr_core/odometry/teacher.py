@@ -55,11 +55,12 @@ def _compose(first: np.ndarray, steps: np.ndarray) -> np.ndarray:
 
 
 def _mean_steps(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Per step, the chordal mean rotation and the mean translation of two step lists (K, 4, 4)."""
+    """Per step, the mean rotation (the geodesic midpoint, which for two rotations is also their chordal mean) and
+    the mean translation of two step lists (K, 4, 4)."""
+    ra, rb = Rotation.from_matrix(a[:, :3, :3]), Rotation.from_matrix(b[:, :3, :3])
     out = np.repeat(np.eye(4)[None], len(a), axis=0)
-    for k, (sa, sb) in enumerate(zip(a, b, strict=True)):
-        out[k, :3, :3] = Rotation.from_matrix(np.stack([sa[:3, :3], sb[:3, :3]])).mean().as_matrix()
-        out[k, :3, 3] = 0.5 * (sa[:3, 3] + sb[:3, 3])
+    out[:, :3, :3] = (ra * Rotation.from_rotvec(0.5 * (ra.inv() * rb).as_rotvec())).as_matrix()
+    out[:, :3, 3] = 0.5 * (a[:, :3, 3] + b[:, :3, 3])
     return out
 
 
