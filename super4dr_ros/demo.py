@@ -305,17 +305,15 @@ def _T_odom_world(gt, est) -> np.ndarray:
 def _keyframe_pose_error(job_dir: Path | None, bag: Path, gt, T_odom_world: np.ndarray) -> dict:
     """The map job's keyframe poses (as given, and refined) against the true camera poses at their stamps, in the
     odometry frame (the ground truth moved there by the trajectory alignment); {} without them."""
-    from super4dr_core.config import from_dict, load_yaml
     from super4dr_core.eval.trajectory import poses_at
     from super4dr_core.io.trajectory_files import read_tum
+    from super4dr_core.mapping.inputs import recording_config
     from super4dr_core.mapping.poses import pose_errors
-    from super4dr_core.pipeline import PipelineConfig
 
     files = {k: job_dir / f"keyframe_poses_{k}.tum" for k in ("input", "refined")} if job_dir is not None else {}
     if not files or not all(f.exists() for f in files.values()):
         return {}
-    ext = bag / "extrinsics.yaml"
-    cfg = load_yaml(PipelineConfig, ext) if ext.exists() else from_dict(PipelineConfig, {})
+    cfg = recording_config(bag)
     T_base_camera = cfg.extrinsics.T_base_radar() @ cfg.extrinsics.T_radar_camera()
     out = {}
     for name, f in files.items():

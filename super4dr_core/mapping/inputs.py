@@ -33,7 +33,13 @@ from super4dr_core.mapping.spool import KeyframeSpool
 from super4dr_core.pipeline import OdometryPipeline, PipelineConfig
 from super4dr_core.types import Trajectory
 
-__all__ = ["MappingInput", "load_llff", "load_recording"]
+__all__ = ["MappingInput", "load_llff", "load_recording", "recording_config"]
+
+
+def recording_config(path: str | Path) -> PipelineConfig:
+    """The pipeline config of a recording folder: its extrinsics.yaml where it has one, else the defaults."""
+    ext = Path(path) / "extrinsics.yaml"
+    return load_yaml(PipelineConfig, ext) if ext.exists() else from_dict(PipelineConfig, {})
 
 
 def load_recording(path: str | Path, *, poses: str = "odometry", config=None, radar_topic: str = "/radar/points",
@@ -53,8 +59,7 @@ def load_recording(path: str | Path, *, poses: str = "odometry", config=None, ra
     if poses not in ("odometry", "ground_truth"):
         raise Super4DRError(f"poses must be 'odometry' or 'ground_truth', got '{poses}'")
     if config is None:
-        ext = path / "extrinsics.yaml"
-        config = load_yaml(PipelineConfig, ext) if ext.exists() else from_dict(PipelineConfig, {})
+        config = recording_config(path)
     if keyframes is None:  # every image (all criteria 0) and the odometry's static points at any range
         keyframes = GatherConfig(min_distance_m=0.0, min_angle_deg=0.0, max_interval_s=0.0, min_range_m=0.0,
                                  max_range_m=1e9)
