@@ -1,5 +1,7 @@
 """numba rasterization kernels, written the way 3DGS's CUDA kernels are: one tile of pixels per task, each pixel
-walking its tile's depth-sorted gaussians front to back (forward) and back to front (backward).
+compositing its tile's depth-sorted gaussians front to back (forward) and back to front (backward). On the CPU a
+tile walks its list once, each gaussian visiting only the tile's pixels its alpha box covers, with the tile's pixel
+state in local buffers: every pixel sees the same gaussians in the same order as in 3DGS's per-pixel loop.
 
 Compiled on first call and cached on disk; import lazily. Parity with the torch reference is tested.
 """
@@ -55,10 +57,28 @@ def bin_gaussians(means2d, extents, depths, tile, tiles_x, tiles_y):
 
 @njit(cache=True, nogil=True)
 def gather(means2d, conics, opacities, features, gid):
-    """Per-intersection copies in (tile, depth) order, so each pixel reads its tile's gaussians contiguously."""
+    """Per-intersection copies in (tile, depth) order, so each pixel reads its tile's gaussians contiguously: (M,
+    6 + F) mean (2), conic (3), opacity, features; and (M, 2) the half widths in pixels of each one's alpha box,
+    the box of the ellipse where alpha >= 1/255 (opacity * G >= 1/255: d^T conic d <= 2 ln(255 opacity)) with a
+    margin, -1 where it reaches no pixel, +inf where the conic is no ellipse (the whole tile, as the per-pixel
+    test). Every pixel outside the box fails the kernels' alpha test, so visiting only the box's pixels changes
+    nothing but the work."""
+    n = means2d.shape[0]
+    half = np.empty((n, 2), features.dtype)
+    for i in range(n):
+        a, b, c = conics[i, 0], conics[i, 1], conics[i, 2]
+        det = a * c - b * b
+        k2 = 2.0 * np.log(max(opacities[i], 1e-30) * 255.0) + 1e-3
+        if k2 <= 0.0:
+            half[i, 0], half[i, 1] = -1.0, -1.0
+        elif det <= 0.0:
+            half[i, 0], half[i, 1] = np.inf, np.inf
+        else:
+            half[i, 0], half[i, 1] = np.sqrt(k2 * c / det) + 1e-3, np.sqrt(k2 * a / det) + 1e-3
     m = gid.shape[0]
     nf = features.shape[1]
     g = np.empty((m, 6 + nf), features.dtype)
+    box = np.empty((m, 2), features.dtype)
     for k in range(m):
         i = gid[k]
         g[k, 0], g[k, 1] = means2d[i, 0], means2d[i, 1]
@@ -66,106 +86,157 @@ def gather(means2d, conics, opacities, features, gid):
         g[k, 5] = opacities[i]
         for c in range(nf):
             g[k, 6 + c] = features[i, c]
-    return g
+        box[k, 0], box[k, 1] = half[i, 0], half[i, 1]
+    return g, box
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _pixel_box(g, half, tx0, ty0, x_end, y_end):
+    """The tile's pixels (x0, x1, y0, y1; half-open) whose centres lie in an intersection's alpha box (`gather`)."""
+    ex, ey = half[0], half[1]
+    if ex < 0.0:
+        return 0, 0, 0, 0
+    if ex == np.inf or ey == np.inf:
+        return tx0, x_end, ty0, y_end
+    x0 = max(tx0, int(np.ceil(g[0] - ex - 0.5)))
+    x1 = min(x_end, int(np.floor(g[0] + ex - 0.5)) + 1)
+    y0 = max(ty0, int(np.ceil(g[1] - ey - 0.5)))
+    y1 = min(y_end, int(np.floor(g[1] + ey - 0.5)) + 1)
+    return x0, x1, y0, y1
 
 
 @njit(parallel=True, cache=True, fastmath=True, error_model="numpy", nogil=True)
-def rasterize_forward(sorted_g, offsets, width, height, tile, tiles_x):
+def rasterize_forward(sorted_g, boxes, offsets, width, height, tile, tiles_x):
     """Composite features front to back: (H, W, F) features, (H, W) final transmittance, (H, W) last index + 1.
 
-    `sorted_g` is `gather(...)`: per intersection mean (2), conic (3), opacity, features (F).
+    `sorted_g` is `gather(...)`: per intersection mean (2), conic (3), opacity, features (F). Each tile walks its
+    depth-sorted gaussians once, each gaussian visiting only the tile's pixels in its alpha box (`_pixel_box`);
+    every pixel sees its gaussians in the same order, with the same arithmetic and early stop, as a pixel walking
+    the whole list (3DGS's per-pixel loop), and the tile stops when all its pixels have.
     """
     nf = sorted_g.shape[1] - 6
-    out = np.zeros((height, width, nf), sorted_g.dtype)
-    final_t = np.ones((height, width), sorted_g.dtype)
-    last = np.zeros((height, width), np.int64)
+    out = np.empty((height, width, nf), sorted_g.dtype)  # every pixel is in one tile, which writes it
+    final_t = np.empty((height, width), sorted_g.dtype)
+    last = np.empty((height, width), np.int64)
     n_tiles = offsets.shape[0] - 1
     for t in prange(n_tiles):
         start, end = offsets[t], offsets[t + 1]
         tx0 = (t % tiles_x) * tile
         ty0 = (t // tiles_x) * tile
-        for py in range(ty0, min(ty0 + tile, height)):
-            for px in range(tx0, min(tx0 + tile, width)):
-                fx = px + 0.5
-                fy = py + 0.5
-                T = 1.0
-                stop = start
-                for k in range(start, end):
-                    dx = sorted_g[k, 0] - fx
-                    dy = sorted_g[k, 1] - fy
-                    power = -0.5 * (sorted_g[k, 2] * dx * dx + sorted_g[k, 4] * dy * dy) - sorted_g[k, 3] * dx * dy
+        x_end, y_end = min(tx0 + tile, width), min(ty0 + tile, height)
+        n_pixels = (x_end - tx0) * (y_end - ty0)
+        # the tile's pixels in local buffers (cache-resident), written to the images at the end
+        acc = np.zeros((tile, tile, nf), sorted_g.dtype)
+        trans = np.ones((tile, tile), sorted_g.dtype)
+        stop = np.full((tile, tile), start, np.int64)
+        done = np.zeros((tile, tile), np.bool_)
+        n_done = 0
+        for k in range(start, end):
+            g = sorted_g[k]
+            x0, x1, y0, y1 = _pixel_box(g, boxes[k], tx0, ty0, x_end, y_end)
+            for py in range(y0, y1):
+                dy = g[1] - (py + 0.5)
+                ly = py - ty0
+                for px in range(x0, x1):
+                    lx = px - tx0
+                    if done[ly, lx]:
+                        continue
+                    dx = g[0] - (px + 0.5)
+                    power = -0.5 * (g[2] * dx * dx + g[4] * dy * dy) - g[3] * dx * dy
                     if power > 0.0 or power < POWER_MIN:
                         continue
-                    alpha = min(ALPHA_MAX, sorted_g[k, 5] * np.exp(power))
+                    alpha = min(ALPHA_MAX, g[5] * np.exp(power))
                     if alpha < ALPHA_MIN:
                         continue
+                    T = trans[ly, lx]
                     next_t = T * (1.0 - alpha)
                     if next_t < T_MIN:
-                        break
+                        done[ly, lx] = True
+                        n_done += 1
+                        continue
                     w = alpha * T
                     for c in range(nf):
-                        out[py, px, c] += w * sorted_g[k, 6 + c]
-                    T = next_t
-                    stop = k + 1
-                final_t[py, px] = T
-                last[py, px] = stop
+                        acc[ly, lx, c] += w * g[6 + c]
+                    trans[ly, lx] = next_t
+                    stop[ly, lx] = k + 1
+            if n_done == n_pixels:
+                break
+        for py in range(ty0, y_end):
+            for px in range(tx0, x_end):
+                final_t[py, px] = trans[py - ty0, px - tx0]
+                last[py, px] = stop[py - ty0, px - tx0]
+                for c in range(nf):
+                    out[py, px, c] = acc[py - ty0, px - tx0, c]
     return out, final_t, last
 
 
 @njit(parallel=True, cache=True, fastmath=True, error_model="numpy", nogil=True)
-def rasterize_backward(sorted_g, offsets, width, height, tile, tiles_x, final_t, last, grad_out, grad_alpha):
+def rasterize_backward(sorted_g, boxes, offsets, width, height, tile, tiles_x, final_t, last, grad_out,
+                       grad_alpha):
     """Per-intersection gradients (M, 6 + F): d/d mean (2), conic (3), opacity, features (F).
 
-    Every intersection belongs to one tile and a tile to one task, so the accumulation needs no atomics;
-    `reduce_gradients` sums them per gaussian.
+    Each tile walks its gaussians back to front, each visiting its alpha box's pixels (as the forward pass);
+    every pixel sees the gaussians it composited in reverse order, and each intersection's gradient sums its
+    pixels in row order, as a per-pixel loop would. Every intersection belongs to one tile and a tile to one
+    task, so the accumulation needs no atomics; `reduce_gradients` sums them per gaussian.
     """
     m, width_g = sorted_g.shape
     nf = width_g - 6
     grad = np.zeros((m, width_g), sorted_g.dtype)
     n_tiles = offsets.shape[0] - 1
     for t in prange(n_tiles):
-        acc = np.zeros(nf, sorted_g.dtype)
-        last_f = np.zeros(nf, sorted_g.dtype)
         start = offsets[t]
         tx0 = (t % tiles_x) * tile
         ty0 = (t // tiles_x) * tile
-        for py in range(ty0, min(ty0 + tile, height)):
-            for px in range(tx0, min(tx0 + tile, width)):
-                fx = px + 0.5
+        x_end, y_end = min(tx0 + tile, width), min(ty0 + tile, height)
+        # per pixel of the tile: transmittance, the running sum behind and the last composited gaussian
+        T = np.ones((tile, tile), sorted_g.dtype)
+        acc = np.zeros((tile, tile, nf), sorted_g.dtype)
+        last_f = np.zeros((tile, tile, nf), sorted_g.dtype)
+        last_alpha = np.zeros((tile, tile), sorted_g.dtype)
+        k_end = start
+        for py in range(ty0, y_end):
+            for px in range(tx0, x_end):
+                T[py - ty0, px - tx0] = final_t[py, px]
+                k_end = max(k_end, last[py, px])
+        for k in range(k_end - 1, start - 1, -1):
+            g = sorted_g[k]
+            x0, x1, y0, y1 = _pixel_box(g, boxes[k], tx0, ty0, x_end, y_end)
+            ca, cb, cc = g[2], g[3], g[4]
+            opac = g[5]
+            for py in range(y0, y1):
                 fy = py + 0.5
-                T_final = final_t[py, px]
-                T = T_final
-                dA = grad_alpha[py, px]
-                for c in range(nf):
-                    acc[c] = 0.0
-                    last_f[c] = 0.0
-                last_alpha = 0.0
-                for k in range(last[py, px] - 1, start - 1, -1):
-                    dx = sorted_g[k, 0] - fx
-                    dy = sorted_g[k, 1] - fy
-                    ca, cb, cc = sorted_g[k, 2], sorted_g[k, 3], sorted_g[k, 4]
+                ly = py - ty0
+                for px in range(x0, x1):
+                    if k >= last[py, px]:
+                        continue
+                    lx = px - tx0
+                    dx = g[0] - (px + 0.5)
+                    dy = g[1] - fy
                     power = -0.5 * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
                     if power > 0.0 or power < POWER_MIN:
                         continue
                     G = np.exp(power)
-                    opac = sorted_g[k, 5]
                     raw = opac * G
                     alpha = min(ALPHA_MAX, raw)
                     if alpha < ALPHA_MIN:
                         continue
-                    T = T / (1.0 - alpha)
-                    w = alpha * T
+                    Tp = T[ly, lx] / (1.0 - alpha)
+                    T[ly, lx] = Tp
+                    w = alpha * Tp
+                    la = last_alpha[ly, lx]
                     d_alpha = 0.0
                     for c in range(nf):
-                        f = sorted_g[k, 6 + c]
-                        acc[c] = last_alpha * last_f[c] + (1.0 - last_alpha) * acc[c]
-                        last_f[c] = f
+                        f = g[6 + c]
+                        a_c = la * last_f[ly, lx, c] + (1.0 - la) * acc[ly, lx, c]
+                        acc[ly, lx, c] = a_c
+                        last_f[ly, lx, c] = f
                         go = grad_out[py, px, c]
-                        d_alpha += (f - acc[c]) * go
+                        d_alpha += (f - a_c) * go
                         grad[k, 6 + c] += w * go
-                    d_alpha *= T
-                    d_alpha += dA * T_final / (1.0 - alpha)
-                    last_alpha = alpha
+                    d_alpha *= Tp
+                    d_alpha += grad_alpha[py, px] * final_t[py, px] / (1.0 - alpha)
+                    last_alpha[ly, lx] = alpha
                     if raw >= ALPHA_MAX:
                         continue  # clamped: alpha does not depend on G or the opacity
                     grad[k, 5] += G * d_alpha
