@@ -1,4 +1,4 @@
-"""Benchmark of the map optimizer: RadarGrowth vs Vanilla3DGS, speed at 50k gaussians, convergence.
+"""Benchmark of the map optimizer: RadarGrowth vs Vanilla3DGS, speed, convergence.
 
     python bench/bench_mapping.py [--iterations 1000] [--quality] [--speed] [--convergence] [--out out/bench]
 
@@ -6,8 +6,8 @@
                (the demo recording: 30 s, every 3rd image, ground-truth poses, every 8th keyframe held out) and on
                LLFF fern (the SfM cloud thinned to 3% + noise as the initial map, the full cloud as reference).
                Targets: F-score >= 1.5x, Chamfer <= 0.75x, held-out PSNR >= +2 dB.
---speed        iterations/s of the optimizer loop at 160x120 with 50k gaussians (numba), peak memory.
-               Target: >= 4 it/s, <= 4 GB.
+--speed        iterations/s of the optimizer loop (numba) at 50k gaussians x 160x120 and 100k x 320x240 (issue
+               22's target: >= 4 it/s with the 3DGS loss, >= 1.5 with RadarGrowth's), peak memory (<= 2 GB).
 --ablation     the paper's module table (baseline, then each module added in turn) on --scene street (default) or
                fern.
 --ceiling      fern initialized from its reference (the full SfM cloud): the F-score, Chamfer and PSNR a map reaches
@@ -97,22 +97,24 @@ def fifty_k(inp, n: int = 50_000, seed: int = 0) -> np.ndarray:
 
 
 def speed(iterations: int = 60) -> dict:
+    """it/s of the optimizer loop (refinement off) with the 3DGS loss and with RadarGrowth's, at 50k gaussians x
+    160x120 and at issue 22's target size, 100k x 320x240."""
     inp = street_input()
-    pts = fifty_k(inp)
-    cfg = from_dict(MapOptimizerConfig, {"iterations": iterations, "strategy": "vanilla",
-                                         "densify": {"refine_start_iter": 10**9}})
-    opt = MapOptimizer(cfg)
-    opt.run(pts, inp.keyframes[:10])  # warm-up: numba compiles or loads its cache
-    res = opt.run(pts, inp.keyframes)
-    its = res.timings["its_per_s"]
-    peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
-    radar = from_dict(MapOptimizerConfig, {"iterations": iterations, "densify": {"refine_start_iter": 10**9}})
-    res_r = MapOptimizer(radar).run(pts, inp.keyframes)
-    out = {"gaussians": len(pts), "width": 160, "height": 120, "vanilla_its_per_s": its,
-           "radar_its_per_s_with_multiview": res_r.timings["its_per_s"], "peak_rss_gb": peak_gb}
-    print(f"speed: {its:.2f} it/s (3DGS loss), {out['radar_its_per_s_with_multiview']:.2f} it/s (RadarGrowth "
-          f"losses: + one multi-view render, depth, normals) at 50k gaussians 160x120; peak RSS {peak_gb:.2f} GB",
-          flush=True)
+    out = {}
+    for n, width in ((50_000, 160), (100_000, 320)):
+        pts = fifty_k(inp, n)
+        base = {"iterations": iterations, "width": width, "densify": {"refine_start_iter": 10**9}}
+        opt = MapOptimizer(from_dict(MapOptimizerConfig, {**base, "strategy": "vanilla"}))
+        opt.run(pts, inp.keyframes[:10])  # warm-up: numba compiles or loads its cache
+        its = opt.run(pts, inp.keyframes).timings["its_per_s"]
+        its_r = MapOptimizer(from_dict(MapOptimizerConfig, base)).run(pts, inp.keyframes).timings["its_per_s"]
+        peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+        height = width * 3 // 4
+        out[f"{n // 1000}k_{width}x{height}"] = {
+            "gaussians": n, "width": width, "height": height, "vanilla_its_per_s": its,
+            "radar_its_per_s_with_multiview": its_r, "peak_rss_gb": peak_gb}
+        print(f"speed: {its:.2f} it/s (3DGS loss), {its_r:.2f} it/s (RadarGrowth losses: + one multi-view render, "
+              f"depth, normals) at {n // 1000}k gaussians {width}x{height}; peak RSS {peak_gb:.2f} GB", flush=True)
     return out
 
 

@@ -203,6 +203,24 @@ def test_single_channel_and_background():
     assert torch.allclose(r.rgb[far][:, 0], torch.ones(int(far.sum()), dtype=torch.float64), atol=1e-3)
 
 
+@pytest.mark.parametrize("backend", ["torch", "numba"])
+def test_colour_only_render_equals_the_full_one_for_a_colour_loss(backend):
+    # geometry=False composites the colours alone: the same image, alpha and colour-loss gradients, no depth/normal
+    m, q, s, o, c, cam = scene(80, 3)
+    bg = torch.tensor([0.2, 0.3, 0.4], dtype=torch.float64)
+    res = {}
+    for geometry in (True, False):
+        ps = [t.clone().requires_grad_(True) for t in (m, q, s, o, c)]
+        r = render(*ps, cam, backend=backend, background=bg, geometry=geometry)
+        res[geometry] = (r, torch.autograd.grad((r.rgb ** 2).sum() + r.alpha.sum(), ps))
+    (full, g_full), (colour, g_colour) = res[True], res[False]
+    assert colour.depth is None and colour.normal is None and full.depth is not None
+    assert torch.allclose(full.rgb, colour.rgb, atol=1e-12) and torch.allclose(full.alpha, colour.alpha, atol=1e-12)
+    for a, b in zip(g_full, g_colour, strict=True):
+        assert torch.allclose(a, b, atol=1e-10, rtol=1e-8)
+        assert float(a.abs().max()) > 0
+
+
 def test_unknown_backend_is_a_config_error():
     m, q, s, o, c, cam = scene(3, 0)
     with pytest.raises(ConfigError, match="backend"):

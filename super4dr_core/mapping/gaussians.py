@@ -99,11 +99,13 @@ class Gaussians:
         return eval_sh(deg, coeffs[:, :num_coeffs(deg)], dirs).clamp_min(0.0)
 
     def render(self, camera: Camera, *, backend: str = "numba", background: torch.Tensor | None = None,
-               sh_degree: int | None = None, viewmat: torch.Tensor | None = None) -> RenderOutput:
-        """`viewmat`: a T_camera_world (4, 4) in place of the camera's (a refined pose)."""
+               sh_degree: int | None = None, viewmat: torch.Tensor | None = None, geometry: bool = True
+               ) -> RenderOutput:
+        """`viewmat`: a T_camera_world (4, 4) in place of the camera's (a refined pose); `geometry`: depth and
+        normals too (False: colours only, fewer channels to composite)."""
         return render(self.means, self.params["quats"], self.scales(), self.opacities(),
                       self.colors(camera.position, sh_degree), camera, backend=backend, background=background,
-                      viewmat=viewmat)
+                      viewmat=viewmat, geometry=geometry)
 
     def numpy(self) -> dict[str, np.ndarray]:
         return {k: v.detach().cpu().numpy() for k, v in self.params.items()}

@@ -211,7 +211,8 @@ class MapOptimizer:
         sh_deg = min(c.sh_degree, step // 500)
         refine = run.poses is not None and run.poses.active(step)
         viewmat = run.poses.viewmat(i, kf.camera) if refine else None
-        out = gs.render(kf.camera, backend=c.backend, sh_degree=sh_deg, background=run.background, viewmat=viewmat)
+        out = gs.render(kf.camera, backend=c.backend, sh_degree=sh_deg, background=run.background, viewmat=viewmat,
+                        geometry=m.depth_normal_loss)
         loss = photometric_loss(out.rgb, run.targets[i], ssim_lambda=c.loss.ssim_lambda, gamma=c.loss.gamma)
         if refine:
             loss = loss + run.poses.regularization([i])
@@ -286,7 +287,7 @@ class MapOptimizer:
         """The mean PSNR of the held-out views as the gaussians render them now (at `viewmats`, when given)."""
         with torch.no_grad():
             return float(np.mean([psnr(gs.render(
-                kfs[i].camera, backend=self.config.backend, background=background.detach(),
+                kfs[i].camera, backend=self.config.backend, background=background.detach(), geometry=False,
                 viewmat=None if viewmats is None else torch.from_numpy(viewmats[i]).float()).rgb.clamp(0, 1).numpy(),
                 kfs[i].image) for i in test]))
 
@@ -306,7 +307,7 @@ class MapOptimizer:
             j = train[cands[p]]
             viewmat = None if poses is None else poses.viewmat(j, kfs[j].camera)
             out = gs.render(kfs[j].camera, backend=c.backend, sh_degree=sh_deg, background=background,
-                            viewmat=viewmat)
+                            viewmat=viewmat, geometry=False)
             lv = c.loss.multiview_lambda / len(pick) * photometric_loss(
                 out.rgb, targets[j], ssim_lambda=c.loss.ssim_lambda, gamma=c.loss.gamma)
             if poses is not None:
@@ -325,6 +326,7 @@ class MapOptimizer:
                 kf = keyframes[i].resized(self.config.width)
                 bg = None if result.background is None else torch.from_numpy(result.background)
                 vm = None if result.viewmats is None else torch.from_numpy(result.viewmats[i]).float()
-                out = result.gaussians.render(kf.camera, backend=self.config.backend, background=bg, viewmat=vm)
+                out = result.gaussians.render(kf.camera, backend=self.config.backend, background=bg, viewmat=vm,
+                                              geometry=False)
                 pairs.append((out.rgb.clamp(0, 1).numpy(), kf.image))
         return pairs
