@@ -164,6 +164,46 @@ def test_projection_prefilter_keeps_every_gaussian_a_view_can_show():
     assert torch.allclose(p.conics[valid], conics[valid]) and torch.allclose(p.normals[valid], normals[valid])
 
 
+@pytest.mark.parametrize("masked", [True, False])
+def test_numba_projection_equals_the_torch_one_with_its_gradients(masked):
+    # the fused numba projection (forward and hand-written backward) against autograd through `project`: gaussians
+    # all around a posed camera (culled, clamped Jacobians, footprints reaching in from outside), gradients into
+    # means, quaternions, scales and the view matrix (pose refinement); masked: only what the rasterizer reads
+    from scipy.spatial.transform import Rotation
+
+    from super4dr_core.mapping.render.projection import project_numba
+
+    g = torch.Generator().manual_seed(3)
+    n = 4000
+    means = (torch.rand(n, 3, generator=g, dtype=torch.float64) - 0.5) * torch.tensor([40.0, 30.0, 30.0],
+                                                                                      dtype=torch.float64)
+    quats = torch.randn(n, 4, generator=g, dtype=torch.float64)
+    scales = torch.exp(torch.randn(n, 3, generator=g, dtype=torch.float64) * 1.2 - 1.0)
+    K = torch.tensor([[60.0, 0, 40], [0, 60.0, 30], [0, 0, 1]], dtype=torch.float64)
+    view = np.eye(4)
+    view[:3, :3] = Rotation.from_rotvec([0.1, -0.2, 0.05]).as_matrix()
+    view[:3, 3] = [0.3, -0.2, 1.0]
+    weights = [torch.randn(shape, generator=g, dtype=torch.float64) for shape in ((n, 2), (n, 3), (n,), (n, 3))]
+    res = {}
+    for name, fn in (("torch", project), ("numba", project_numba)):
+        ps = [t.clone().requires_grad_(True) for t in (means, quats, scales)]
+        vm = torch.tensor(view, requires_grad=True)
+        p = fn(*ps, vm, K, 80, 60)
+        m = p.valid.double() if masked else torch.ones(n, dtype=torch.float64)
+        loss = sum(((out if out.dim() == 2 else out[:, None]) * (w if w.dim() == 2 else w[:, None]) * m[:, None]).sum()
+                   for out, w in zip((p.means2d, p.conics, p.depths, p.normals), weights, strict=True))
+        res[name] = (p, torch.autograd.grad(loss, ps + [vm]))
+    (a, ga), (b, gb) = res["torch"], res["numba"]
+    assert 200 < int(a.valid.sum()) < n // 2
+    assert torch.equal(a.valid, b.valid) and torch.equal(a.radii, b.radii)
+    for k in ("means2d", "conics", "depths", "normals"):
+        x, y = getattr(a, k).detach(), getattr(b, k).detach()
+        assert torch.allclose(x, y, rtol=1e-10, atol=1e-9), k
+    for x, y in zip(ga, gb, strict=True):
+        assert torch.allclose(x, y, rtol=1e-9, atol=1e-9 * float(x.abs().max()))
+        assert float(x.abs().max()) > 0
+
+
 def test_culling_and_radii():
     m = torch.tensor([[0.0, 0.0, 5.0], [0.0, 0.0, -5.0], [100.0, 0.0, 5.0]], dtype=torch.float64)
     q = torch.tensor([[1.0, 0, 0, 0]] * 3, dtype=torch.float64)

@@ -19,7 +19,7 @@ import torch
 
 from super4dr_core.camera import Camera
 from super4dr_core.errors import ConfigError
-from super4dr_core.mapping.render.projection import Projected, project
+from super4dr_core.mapping.render.projection import Projected, project, project_numba
 
 __all__ = ["BACKENDS", "Camera", "RenderOutput", "available_backends", "render"]
 
@@ -75,7 +75,8 @@ def render(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, opaci
         return _render_gsplat(means, quats, scales, opacities, colors, viewmat, K, W, H, background, geometry)
     from super4dr_core.mapping.render.rasterize import rasterize_numba, rasterize_torch  # deferred: torch
 
-    proj = project(means, quats, scales, viewmat, K, W, H)
+    proj = (project_numba if backend == "numba" and means.device.type == "cpu" else project)(
+        means, quats, scales, viewmat, K, W, H)
     idx = torch.nonzero(proj.valid).squeeze(1)
     feats = torch.cat([colors[idx], proj.depths[idx, None], proj.normals[idx]], 1) if geometry else colors[idx]
     raster = rasterize_numba if backend == "numba" else rasterize_torch

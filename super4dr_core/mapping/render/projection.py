@@ -2,15 +2,18 @@
 
 Every backend rasterizes what this produces, so the projection math is the same in all of them: the perspective
 Jacobian with gsplat's frustum clamp of x/z and y/z, a 0.3 px low-pass added to the 2D covariance, a 3-sigma radius.
+`project` is that math in torch (autograd: the reference); `project_numba` the same fused per gaussian in numba
+kernels with a hand-written backward (the numba backend's), held equal to it by the tests.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
-__all__ = ["EPS2D", "Projected", "covariances", "project", "quat_to_rotmat"]
+__all__ = ["EPS2D", "Projected", "covariances", "project", "project_numba", "quat_to_rotmat"]
 
 EPS2D = 0.3  # low-pass filter added to the 2D covariance (pixels^2), as in 3DGS and gsplat
 
@@ -112,3 +115,51 @@ def _project_covariances(p, zs, tx, ty, means2d, quats, scales, Rw, K, width: in
     n_c = n_w @ Rw.T
     facing = torch.where((n_c * p).sum(-1, keepdim=True) > 0, -1.0, 1.0).to(n_c.dtype)
     return conics, radii, valid, n_c * facing
+
+
+class _NumbaProject(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, means, quats, scales, viewmat, K, width, height, near, far):
+        from super4dr_core.mapping.render import _projection_kernels as pk  # deferred: numba kernels
+
+        dt = means.dtype
+        np_ = [t.detach().contiguous().numpy() for t in (means, quats.to(dt), scales.to(dt))]
+        Rw = viewmat[:3, :3].detach().to(torch.float64).contiguous().numpy()
+        tw = viewmat[:3, 3].detach().to(torch.float64).contiguous().numpy()
+        k = K.detach().to(torch.float64).numpy()
+        cam = (float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]), int(width), int(height))
+        means2d, conics, depths, normals, radii, valid, cand = pk.project_forward(
+            *np_, Rw, tw, *cam, float(near), float(far), EPS2D)
+        ctx.saved = (np_, Rw, tw, cam, cand)
+        ctx.view_dtype = viewmat.dtype
+        out = [torch.from_numpy(a) for a in (means2d, conics, depths, normals, radii, valid)]
+        ctx.mark_non_differentiable(out[4], out[5])
+        return tuple(out)
+
+    @staticmethod
+    def backward(ctx, g_means2d, g_conics, g_depths, g_normals, _g_radii, _g_valid):
+        from super4dr_core.mapping.render import _projection_kernels as pk  # deferred: numba kernels
+
+        np_, Rw, tw, cam, cand = ctx.saved
+        dt = np_[0].dtype
+        grads = [np.ascontiguousarray(g.numpy(), dtype=dt) for g in (g_means2d, g_conics, g_depths, g_normals)]
+        with_view = bool(ctx.needs_input_grad[3])
+        g_m, g_q, g_s, g_view = pk.project_backward(*np_, Rw, tw, *cam, EPS2D, cand, *grads, with_view)
+        g_viewmat = None
+        if with_view:
+            total = g_view.astype(np.float64).sum(0)
+            g_viewmat = torch.zeros(4, 4, dtype=torch.float64)
+            g_viewmat[:3, :3] = torch.from_numpy(total[:9].reshape(3, 3))
+            g_viewmat[:3, 3] = torch.from_numpy(total[9:])
+            g_viewmat = g_viewmat.to(ctx.view_dtype)
+        return (torch.from_numpy(g_m), torch.from_numpy(g_q), torch.from_numpy(g_s), g_viewmat,
+                None, None, None, None, None)
+
+
+def project_numba(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, viewmat: torch.Tensor,
+                  K: torch.Tensor, width: int, height: int, *, near: float = 0.05, far: float = 1e4) -> Projected:
+    """`project` fused per gaussian in numba kernels (forward and hand-written backward; CPU tensors): the same
+    outputs and gradients, without the graph of a few dozen elementwise ops over every gaussian."""
+    means2d, conics, depths, normals, radii, valid = _NumbaProject.apply(means, quats, scales, viewmat, K, width,
+                                                                         height, near, far)
+    return Projected(means2d, conics, depths, normals, radii, valid)
