@@ -1,7 +1,7 @@
 """Compile the numba kernels ahead of use, into numba's on-disk cache beside the installed modules.
 
 numba compiles a `cache=True` kernel on its first call and stores it in the module's `__pycache__`; a later
-process loads it in milliseconds. The first call on a fresh install takes 10-40 s per kernel set, which must not
+process loads it in milliseconds. The first call on a fresh install takes 10 s to 2 min per kernel set, which must not
 happen inside a node's start-up: `make setup` runs `super4dr warm-up` after installing the package, and the nodes
 call `warm_up(["odometry"])` after they have advertised their topics (a no-op load when the cache is warm).
 
@@ -67,9 +67,14 @@ def _simulator() -> None:
 # name -> (the modules whose kernels it compiles, the function that runs them)
 KERNEL_SETS: dict[str, tuple[tuple[str, ...], Callable[[], None]]] = {
     "odometry": (("super4dr_core.odometry._kernels",), _odometry),
-    "render": (("super4dr_core.mapping.render._kernels",), _render),
+    "render": (("super4dr_core.mapping.render._kernels", "super4dr_core.mapping.render._projection_kernels"),
+               _render),
     "simulator": (("super4dr_core.sim._raycast", "super4dr_core.sim._shade"), _simulator),
 }
+
+
+# how long each set takes to compile on this project's 2-core machine (render: rasterizer and projection, both dtypes)
+COMPILE_TIME = {"odometry": "10-40 s", "render": "1-2 min", "simulator": "10-40 s"}
 
 
 def kernels_cached(name: str) -> bool:
@@ -95,13 +100,13 @@ def kernels_cached(name: str) -> bool:
 def warm_up(names: Iterable[str] = tuple(KERNEL_SETS), log: Callable[[str], None] | None = None
             ) -> dict[str, float]:
     """Compile (or load from the cache) the kernel sets `names`; seconds each took. `log` is told, before a set
-    that is not cached yet, that it is compiling (that takes 10-40 s once per install)."""
+    that is not cached yet, that it is compiling (once per install: `COMPILE_TIME`)."""
     took: dict[str, float] = {}
     for name in names:
         if name not in KERNEL_SETS:
             raise KeyError(f"unknown kernel set '{name}' (known: {', '.join(KERNEL_SETS)})")
         if log is not None and not kernels_cached(name):
-            log(f"compiling the {name} kernels (numba; first start after an install only, 10-40 s)")
+            log(f"compiling the {name} kernels (numba; first start after an install only, {COMPILE_TIME[name]})")
         t0 = time.perf_counter()
         KERNEL_SETS[name][1]()
         took[name] = time.perf_counter() - t0
