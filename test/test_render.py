@@ -136,18 +136,25 @@ def test_projection_matches_gsplat_formulas(offaxis):
     assert np.allclose(np.abs(n), np.abs(R[:, 1]))
 
 
-def test_projection_prefilter_keeps_every_gaussian_a_view_can_show():
-    # gaussians all around the camera, many outside the view with footprints reaching into it: the cheap bound
-    # must keep every one the full projection finds valid, with the same conics, radii and normals
-    from super4dr_core.mapping.render.projection import _project_covariances
-
+def _gaussians_around_camera(n: int):
+    """n gaussians all around a camera at the origin (80x60 px, f 60): many outside its view, some with
+    footprints reaching in, varied sizes. Returns means, quats, scales, K and the generator (seeded, for more)."""
     g = torch.Generator().manual_seed(3)
-    n = 4000
     means = (torch.rand(n, 3, generator=g, dtype=torch.float64) - 0.5) * torch.tensor([40.0, 30.0, 30.0],
                                                                                       dtype=torch.float64)
     quats = torch.randn(n, 4, generator=g, dtype=torch.float64)
     scales = torch.exp(torch.randn(n, 3, generator=g, dtype=torch.float64) * 1.2 - 1.0)
     K = torch.tensor([[60.0, 0, 40], [0, 60.0, 30], [0, 0, 1]], dtype=torch.float64)
+    return means, quats, scales, K, g
+
+
+def test_projection_prefilter_keeps_every_gaussian_a_view_can_show():
+    # gaussians all around the camera, many outside the view with footprints reaching into it: the cheap bound
+    # must keep every one the full projection finds valid, with the same conics, radii and normals
+    from super4dr_core.mapping.render.projection import _project_covariances
+
+    means, quats, scales, K, g = _gaussians_around_camera(4000)
+    n = len(means)
     view = torch.eye(4, dtype=torch.float64)
     p = project(means, quats, scales, view, K, 80, 60)
     zs = torch.where(means[:, 2].abs() < 1e-6, torch.full_like(means[:, 2], 1e-6), means[:, 2])
@@ -173,13 +180,8 @@ def test_numba_projection_equals_the_torch_one_with_its_gradients(masked):
 
     from super4dr_core.mapping.render.projection import project_numba
 
-    g = torch.Generator().manual_seed(3)
-    n = 4000
-    means = (torch.rand(n, 3, generator=g, dtype=torch.float64) - 0.5) * torch.tensor([40.0, 30.0, 30.0],
-                                                                                      dtype=torch.float64)
-    quats = torch.randn(n, 4, generator=g, dtype=torch.float64)
-    scales = torch.exp(torch.randn(n, 3, generator=g, dtype=torch.float64) * 1.2 - 1.0)
-    K = torch.tensor([[60.0, 0, 40], [0, 60.0, 30], [0, 0, 1]], dtype=torch.float64)
+    means, quats, scales, K, g = _gaussians_around_camera(4000)
+    n = len(means)
     view = np.eye(4)
     view[:3, :3] = Rotation.from_rotvec([0.1, -0.2, 0.05]).as_matrix()
     view[:3, 3] = [0.3, -0.2, 1.0]

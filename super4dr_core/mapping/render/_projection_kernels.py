@@ -49,6 +49,15 @@ def _argmin3(s):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _to_camera(m, Rw, tw):
+    """A world point in the camera frame (x, y, z) and z kept off zero for the divisions (zs)."""
+    x = Rw[0, 0] * m[0] + Rw[0, 1] * m[1] + Rw[0, 2] * m[2] + tw[0]
+    y = Rw[1, 0] * m[0] + Rw[1, 1] * m[1] + Rw[1, 2] * m[2] + tw[1]
+    z = Rw[2, 0] * m[0] + Rw[2, 1] * m[1] + Rw[2, 2] * m[2] + tw[2]
+    return x, y, z, (1e-6 if abs(z) < 1e-6 else z)
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _camera_axis(Rw, R, k, out):
     """out = Rw R[:, k]: a gaussian's axis k in the camera frame."""
     for r in range(3):
@@ -94,10 +103,7 @@ def project_forward(means, quats, scales, Rw, tw, fx, fy, cx, cy, width, height,
         nc = np.empty(3)
         for i in range(chunk * CHUNK, min(n, (chunk + 1) * CHUNK)):
             m = means[i]
-            x = Rw[0, 0] * m[0] + Rw[0, 1] * m[1] + Rw[0, 2] * m[2] + tw[0]
-            y = Rw[1, 0] * m[0] + Rw[1, 1] * m[1] + Rw[1, 2] * m[2] + tw[1]
-            z = Rw[2, 0] * m[0] + Rw[2, 1] * m[1] + Rw[2, 2] * m[2] + tw[2]
-            zs = 1e-6 if abs(z) < 1e-6 else z
+            x, y, z, zs = _to_camera(m, Rw, tw)
             u, v = fx * x / zs + cx, fy * y / zs + cy
             means2d[i, 0], means2d[i, 1] = u, v
             depths[i] = z
@@ -173,10 +179,7 @@ def project_backward(means, quats, scales, Rw, tw, fx, fy, cx, cy, width, height
         dp, nc, dnc = np.empty(3), np.empty(3), np.empty(3)
         for i in range(chunk * CHUNK, min(n, (chunk + 1) * CHUNK)):
             m = means[i]
-            x = Rw[0, 0] * m[0] + Rw[0, 1] * m[1] + Rw[0, 2] * m[2] + tw[0]
-            y = Rw[1, 0] * m[0] + Rw[1, 1] * m[1] + Rw[1, 2] * m[2] + tw[1]
-            z = Rw[2, 0] * m[0] + Rw[2, 1] * m[1] + Rw[2, 2] * m[2] + tw[2]
-            zs = 1e-6 if abs(z) < 1e-6 else z
+            x, y, z, zs = _to_camera(m, Rw, tw)
             gu, gv = g_means2d[i, 0], g_means2d[i, 1]
             dp[0], dp[1], dp[2] = gu * fx / zs, gv * fy / zs, g_depths[i]
             dzs = -gu * fx * x / (zs * zs) - gv * fy * y / (zs * zs)
