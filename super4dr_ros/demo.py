@@ -8,7 +8,9 @@ images, map metrics, timings.
 Recording: the embedded simulated street (30 s of 4D radar + camera with ground truth, super4dr_core.sim),
 generated on first use and cached in the output folder by scene, seed and version; or any recording given with
 --bag (a real one: ../shared/data/vod_radar_xyz/vod_delft_12; without camera topics the mapping part is skipped).
-A recording folder's extrinsics.yaml, when there, is passed to both nodes as a params file.
+A recording folder's extrinsics.yaml, when there, is passed to both nodes as a params file. On the simulated
+street (a car on level ground) odom_node runs its planar registration (`registration.planar`: each step's yaw and
+x, y; roll, pitch and height keep their start), a given --bag the 6-DoF default; --planar / --no-planar choose.
 """
 
 from __future__ import annotations
@@ -45,6 +47,7 @@ def _pick_recording(out: Path, bag: Path | None, seconds: float) -> tuple[Path, 
 
 
 MAP_NODE = "/super4dr_map_optimizer"
+ODOMETRY_MODE = {True: "planar", False: "6-DoF"}
 NODE_READY_TIMEOUT_S = 300.0  # generous: a node's first start without `make setup` compiles its kernels
 
 
@@ -85,6 +88,7 @@ class _Demo:
     camera: list[str]  # the recording's camera topics
     mapping: bool
     rate: float
+    planar: bool = False  # odom_node's registration.planar
     timings: dict[str, float] = field(default_factory=dict)
     odoms: list = field(default_factory=list)
     dense: np.ndarray | None = None  # the optimized map's points
@@ -101,6 +105,9 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--max-keyframes", type=int, default=60, help="keyframes given to the optimization")
     ap.add_argument("--max-gaussians", type=int, default=120_000)
     ap.add_argument("--no-mapping", action="store_true", help="odometry only")
+    ap.add_argument("--planar", action=argparse.BooleanOptionalAction, default=None,
+                    help="odom_node's planar registration (yaw, x, y steps: a ground vehicle on level ground); "
+                         "default: on for the simulated street, off for --bag")
     return ap.parse_args(argv)
 
 
@@ -113,8 +120,8 @@ def main(argv: list[str] | None = None) -> int:
 
     t0 = time.monotonic()
     demo = _recording(args)
-    print(f"demo: replaying {demo.what} through odom_node{' and map_optimizer_node' if demo.mapping else ''} at "
-          f"{args.rate}x", flush=True)
+    print(f"demo: replaying {demo.what} through odom_node ({ODOMETRY_MODE[demo.planar]} registration)"
+          f"{' and map_optimizer_node' if demo.mapping else ''} at {args.rate}x", flush=True)
     odom, mapper = _start(demo, args)
     probe = RosProbe("super4dr_demo")
     try:
@@ -145,7 +152,9 @@ def _recording(args: argparse.Namespace) -> _Demo:
         names = {t.name for t in reader.topics()}
     camera = [t for t in ("/camera/image_raw", "/camera/image_raw/compressed", "/camera/camera_info") if t in names]
     mapping = not args.no_mapping and "/camera/camera_info" in camera and len(camera) >= 2
-    demo = _Demo(out=out, bag=bag, what=what, gt=gt, n_scans=n_scans, camera=camera, mapping=mapping, rate=args.rate)
+    planar = args.bag is None if args.planar is None else args.planar
+    demo = _Demo(out=out, bag=bag, what=what, gt=gt, n_scans=n_scans, camera=camera, mapping=mapping, rate=args.rate,
+                 planar=planar)
     demo.timings["recording (simulate or reuse)"] = time.monotonic() - t0
     return demo
 
@@ -157,7 +166,8 @@ def _start(demo: _Demo, args: argparse.Namespace) -> tuple[Any, Any]:
     extrinsics = bag / "extrinsics.yaml" if bag.is_dir() else None
     params = ["--params-file", str(extrinsics)] if extrinsics is not None and extrinsics.exists() else []
     odom = start([str(bindir / "odom_node"), "--ros-args", *params, "-p", f"output.dir:={out}",
-                  "-p", "input.qos:=reliable"], out / "odom_node.log")  # reliable: lossless replay
+                  "-p", "input.qos:=reliable",  # reliable: lossless replay
+                  "-p", f"registration.planar:={str(demo.planar).lower()}"], out / "odom_node.log")
     mapper = None
     if demo.mapping:
         spool = out / "spool"
@@ -260,15 +270,16 @@ def _report(demo: _Demo) -> None:
     """metrics.json and report.md: the odometry against the ground truth, the maps against the reference."""
     from msg_adapters.builders import odometry_to_pose
     from super4dr_core.eval.report import write_report
-    from super4dr_core.eval.trajectory import evaluate_odometry
+    from super4dr_core.eval.trajectory import evaluate_odometry, world_in_odom
     from super4dr_core.types import Trajectory
 
     out = demo.out
     stamps, poses = zip(*(odometry_to_pose(m) for m in demo.odoms)) if demo.odoms else ((), ())
     est = Trajectory(list(stamps), list(poses))
     metrics = evaluate_odometry(demo.gt, est).as_dict()
-    metrics.update({"recording": str(demo.bag), "scans": demo.n_scans, "odometry_received": len(demo.odoms)})
-    T_odom_world = _T_odom_world(demo.gt, est)
+    metrics.update({"recording": str(demo.bag), "registration": ODOMETRY_MODE[demo.planar], "scans": demo.n_scans,
+                    "odometry_received": len(demo.odoms)})
+    T_odom_world = world_in_odom(demo.gt, est)
     maps = _maps(out, demo.bag, demo.dense, demo.mapping, T_odom_world)
     if maps.metrics:
         metrics["maps"] = maps.metrics
@@ -276,7 +287,8 @@ def _report(demo: _Demo) -> None:
     if pose_error:
         metrics["keyframe_pose_error"] = pose_error
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
-    report = write_report(out, recording=demo.what, gt=demo.gt, est=est, odometry=metrics, maps=maps.maps,
+    what = f"{demo.what}; odom_node's registration: {ODOMETRY_MODE[demo.planar]}"
+    report = write_report(out, recording=what, gt=demo.gt, est=est, odometry=metrics, maps=maps.maps,
                           map_metrics=maps.metrics, reference=maps.reference, job_dir=maps.job_dir,
                           job_metrics=maps.job_metrics, timings=demo.timings)
     print(json.dumps({k: v for k, v in metrics.items() if k != "maps"}, indent=2))
@@ -288,18 +300,6 @@ def _report(demo: _Demo) -> None:
               f"{e['relative_rotation_mean_deg']:.2f} deg")
     print(f"demo: wrote {report} (figures beside it), trajectory.tum, trajectory_kitti.txt, map.ply, config.yaml, "
           f"metrics.json in {out}; {demo.timings['total'] / 60:.1f} min")
-
-
-def _T_odom_world(gt, est) -> np.ndarray:
-    """The world (the ground truth's frame) in the odometry frame, by the rigid alignment of the positions that
-    the ATE uses too: the maps are compared where the odometry put them, up to that one transform."""
-    from super4dr_core.eval.trajectory import associate
-    from super4dr_core.geometry import invert, weighted_kabsch
-
-    if len(est) < 3:
-        return np.eye(4)
-    g, e = associate(gt, est)
-    return invert(weighted_kabsch(e[:, :3, 3], g[:, :3, 3]))
 
 
 def _keyframe_pose_error(job_dir: Path | None, bag: Path, gt, T_odom_world: np.ndarray) -> dict:

@@ -41,12 +41,15 @@ def test_demo_simulates_replays_and_reports(tmp_path):
     # one posing path: offline, the demo recording through the same pipeline and gatherer (the node's default
     # keyframe spacing) gives the keyframes map_optimizer_node spooled during the demo, the same images and poses
     from super4dr_core.mapping.config import GatherConfig
-    from super4dr_core.mapping.inputs import load_recording
+    from super4dr_core.mapping.inputs import load_recording, recording_config
     from super4dr_core.mapping.spool import KeyframeSpool
 
     (recording,) = (out / "cache").glob("sim_street_*")
     online = KeyframeSpool(out / "spool").keyframes()
-    offline = load_recording(recording, keyframes=GatherConfig()).keyframes
+    assert metrics["registration"] == "planar"  # the simulated street: a car on level ground
+    config = recording_config(recording)
+    config.registration.planar = True
+    offline = load_recording(recording, config=config, keyframes=GatherConfig()).keyframes
     assert len(online) > 5 and [k.stamp_ns for k in offline] == [k.stamp_ns for k in online]
     for a, b in zip(offline, online, strict=True):
         np.testing.assert_allclose(a.camera.T_world_camera, b.camera.T_world_camera, atol=1e-6)

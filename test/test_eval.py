@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from super4dr_core.sim import simple_world as synthetic
 from super4dr_core.errors import EvaluationError, TrajectoryFormatError
-from super4dr_core.eval.trajectory import ate_rmse, evaluate_odometry, relative_errors
+from super4dr_core.eval.trajectory import ate_rmse, evaluate_odometry, relative_errors, world_in_odom
 from super4dr_core.geometry import make_pose
 from super4dr_core.io.trajectory_files import read_kitti, read_trajectory, read_tum, write_kitti, write_tum
+from super4dr_core.sim import simple_world as synthetic
 from super4dr_core.types import Trajectory
 
 
@@ -27,6 +27,17 @@ def test_perfect_estimate_has_zero_errors_even_in_another_frame():
     assert m.t_rel == pytest.approx(0, abs=1e-9) and m.r_rel == pytest.approx(0, abs=1e-9)
     assert m.ate_rmse_m == pytest.approx(0, abs=1e-6)
     assert m.frames == 400 and m.path_length_m == pytest.approx(319.2, abs=0.1)
+
+
+def test_world_in_odom_is_the_rigid_alignment_of_the_positions():
+    gt = _gt()
+    G = make_pose(Rotation.from_euler("xyz", [0.02, -0.01, 1.0]).as_matrix(), [5, -3, 2])  # T_odom_world
+    noise = np.random.default_rng(0).normal(0, 0.05, (len(gt), 3))
+    poses = G @ gt.poses
+    poses[:, :3, 3] += noise
+    T = world_in_odom(gt, Trajectory(gt.stamps_ns, poses))
+    np.testing.assert_allclose(T, G, atol=0.01)
+    np.testing.assert_allclose(world_in_odom(gt, Trajectory(gt.stamps_ns[:2], poses[:2])), np.eye(4))
 
 
 def test_scale_error_gives_its_fraction_as_t_rel():

@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from super4dr_core.errors import EvaluationError
-from super4dr_core.geometry import interpolate_pose, invert, rotation_angle_rad
+from super4dr_core.geometry import interpolate_pose, invert, rotation_angle_rad, weighted_kabsch
 from super4dr_core.types import Trajectory
 
 SEGMENTS_M = (20.0, 40.0, 60.0, 80.0, 100.0, 120.0, 140.0, 160.0)
@@ -106,6 +106,16 @@ def ate_rmse(gt: np.ndarray, est: np.ndarray) -> float:
     ape = metrics.APE(metrics.PoseRelation.translation_part)
     ape.process_data((ref, traj))
     return float(ape.get_statistic(metrics.StatisticsType.rmse))
+
+
+def world_in_odom(gt: Trajectory, est: Trajectory) -> np.ndarray:
+    """T_odom_world (4, 4): the ground truth's frame in the odometry frame, by the rigid alignment of the
+    associated positions (the one the ATE uses), so that a map built from the odometry is compared with a
+    reference where the odometry put it, up to that one transform; the identity for fewer than 3 poses."""
+    if len(est) < 3:
+        return np.eye(4)
+    g, e = associate(gt, est)
+    return invert(weighted_kabsch(e[:, :3, 3], g[:, :3, 3]))
 
 
 def evaluate_odometry(gt: Trajectory, est: Trajectory, *, max_diff_s: float = 0.02) -> OdometryMetrics:
