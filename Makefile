@@ -9,7 +9,7 @@ PROJECT_SOURCES := $(shell find super4dr_core super4dr_ros msg_adapters -name '*
 	$(wildcard config/* launch/* scripts/* resource/*) setup.py setup.cfg package.xml
 DATA ?= ../shared/data/vod_radar_xyz
 
-.PHONY: setup demo test bench bench-soak bench-ablation bench-loo bench-features bench-radarscenes bench-objective bench-mapping-convergence bench-mapping-ablation bench-mapping-fern clean
+.PHONY: setup demo test bench bench-soak bench-ablation bench-loo bench-features bench-radarscenes bench-objective bench-mapping-convergence bench-mapping-ablation bench-mapping-fern bench-mapping-odometry clean
 setup: $(VENV)/.project-stamp
 
 $(VENV)/.deps-stamp: requirements.txt
@@ -64,6 +64,9 @@ bench-mapping-convergence: setup  # a 50-view, 50k-gaussian run of the default 1
 
 bench-mapping-ablation: setup  # the paper's module ablation on the simulated street (7 runs; 500 iterations each: 20 min)
 	$(ROSENV) && $(PY) bench/bench_mapping.py --ablation --iterations 500
+
+bench-mapping-odometry: setup  # issue 22: the demo's map job from planar / 6-DoF odometry vs ground-truth poses, seeds 0 and 1 (6 runs: about 30 min)
+	$(ROSENV) && $(PY) bench/bench_mapping.py --odometry-poses --seeds 0 1 --registration planar 6dof
 
 bench-mapping-fern: setup  # LLFF fern: the map from a reference initialization (the ceiling) and the module ablation (32 min)
 	$(ROSENV) && $(PY) bench/bench_mapping.py --ceiling --iterations 1000 \

@@ -16,6 +16,12 @@
                --multipliers 1 runs the first only (make bench-mapping-convergence: --iterations 1500, the default).
                Held-out PSNR every --eval-every iterations: the gap is given to the long run's end and to its best
                point.
+--odometry-poses  issue 22's targets: the demo's job (the node's keyframe spacing, 60 keyframes, 500 iterations,
+               120k gaussians, 160x120, RadarGrowth) on the demo recording and a second seed (--seeds), from the
+               odometry's poses (--registration: planar, as the demo's odom_node; 6dof, the node's default) and from
+               the ground truth; maps compared with the reference after the trajectory's rigid alignment, as in
+               the demo. Targets: F >= 1.5x the radar map's and >= 0.9x the ground-truth-pose run's, held-out PSNR
+               within 1 dB of it.
 With no selection, --quality and --speed run. Results: out/bench/mapping_*.json.
 """
 
@@ -85,6 +91,57 @@ def quality(iterations: int) -> dict:
         out[name] = {"vanilla": v, "radar": r, "raw": v.get("map_raw"), **versus(r, v)}
         print(f"{name}: F-score x{out[name]['fscore_ratio']:.2f} (>= 1.5), Chamfer x{out[name]['chamfer_ratio']:.2f} "
               f"(<= 0.75), PSNR {out[name]['psnr_gain_db']:+.2f} dB (>= +2)", flush=True)
+    return out
+
+
+def demo_job(seed: int, poses: str, registration: str) -> dict:
+    """The demo's map job offline on the street of `seed` (30 s): odometry ("planar" or "6dof" registration) or
+    ground-truth poses; the raw and optimized maps against the reference moved into the odometry frame."""
+    from super4dr_core.eval.maps import evaluate_maps_in_views
+    from super4dr_core.eval.trajectory import world_in_odom
+    from super4dr_core.geometry import transform_points
+    from super4dr_core.io.trajectory_files import read_tum
+    from super4dr_core.mapping.config import GatherConfig
+    from super4dr_core.mapping.inputs import recording_config
+    from super4dr_core.sim.config import SimConfig
+    from super4dr_core.sim.record import cached_recording
+
+    rec, _ = cached_recording("out/demo/cache", from_dict(SimConfig, {"seed": seed}), progress=True)
+    config = recording_config(rec)
+    config.registration.planar = registration == "planar"
+    inp = load_recording(rec, poses=poses, config=config, keyframes=GatherConfig(), max_keyframes=60)
+    cfg = from_dict(MapOptimizerConfig, {"iterations": 500, "max_gaussians": 120_000, "width": 160})
+    opt = MapOptimizer(cfg)
+    res = opt.run(inp.points, inp.keyframes)
+    m = evaluate(res, inp, opt)
+    T = world_in_odom(read_tum(Path(rec) / "ground_truth.tum"), inp.trajectory)
+    maps = evaluate_maps_in_views({"raw": inp.points, "optimized": res.dense_points},
+                                  transform_points(T, inp.reference), [k.camera for k in inp.keyframes],
+                                  max_depth_m=inp.eval_depth_m, threshold_m=inp.fscore_threshold_m)
+    out = {"fscore_raw": maps["raw"].fscore, "fscore": maps["optimized"].fscore,
+           "chamfer_m": maps["optimized"].chamfer_m, "test_psnr_db": m["test_psnr_db"],
+           "its_per_s": m["timings"]["its_per_s"], "gaussians": m["gaussians"]}
+    print(f"  seed {seed} {poses if poses == 'ground_truth' else registration + ' odometry'}: radar map F "
+          f"{out['fscore_raw']:.3f}, optimized F {out['fscore']:.3f} (Chamfer {out['chamfer_m']:.3f} m), PSNR "
+          f"{out['test_psnr_db']:.2f} dB, {out['its_per_s']:.2f} it/s", flush=True)
+    return out
+
+
+def odometry_poses(seeds: list[int], registrations: list[str]) -> dict:
+    out = {}
+    for seed in seeds:
+        gt = demo_job(seed, "ground_truth", "6dof")
+        row = {"ground_truth": gt}
+        for reg in registrations:
+            o = demo_job(seed, "odometry", reg)
+            o.update({"vs_radar_map": o["fscore"] / max(o["fscore_raw"], 1e-9),
+                      "vs_ground_truth_poses": o["fscore"] / max(gt["fscore"], 1e-9),
+                      "psnr_gap_db": gt["test_psnr_db"] - o["test_psnr_db"]})
+            row[reg] = o
+            print(f"seed {seed}, {reg} odometry: F x{o['vs_radar_map']:.2f} the radar map's (>= 1.5), "
+                  f"x{o['vs_ground_truth_poses']:.2f} the ground-truth-pose run's (>= 0.9), PSNR "
+                  f"{o['psnr_gap_db']:.2f} dB below it (<= 1)", flush=True)
+        out[f"seed_{seed}"] = row
     return out
 
 
@@ -186,6 +243,10 @@ def main() -> int:
     ap.add_argument("--convergence", action="store_true")
     ap.add_argument("--ablation", action="store_true")
     ap.add_argument("--ceiling", action="store_true")
+    ap.add_argument("--odometry-poses", dest="odometry_poses", action="store_true")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="--odometry-poses: street seeds")
+    ap.add_argument("--registration", nargs="+", choices=("planar", "6dof"), default=["planar"],
+                    help="--odometry-poses: the odometry's registration")
     ap.add_argument("--scene", choices=sorted(SCENES), default="street", help="--ablation: the scene")
     ap.add_argument("--multipliers", default="1,4", help="--convergence: the run lengths, in --iterations")
     ap.add_argument("--eval-every", dest="eval_every", type=int, default=250,
@@ -194,14 +255,15 @@ def main() -> int:
     args = ap.parse_args()
     if (args.ceiling or args.scene == "fern") and not FERN.exists():
         ap.error("--ceiling and --scene fern need ../shared/data/llff_fern")
-    if not (args.quality or args.speed or args.convergence or args.ablation or args.ceiling):
+    if not (args.quality or args.speed or args.convergence or args.ablation or args.ceiling or args.odometry_poses):
         args.quality = args.speed = True
     args.out.mkdir(parents=True, exist_ok=True)
     mults = tuple(int(m) for m in args.multipliers.split(","))
     for flag, fn in (("speed", lambda: speed()), ("quality", lambda: quality(args.iterations)),
                      ("convergence", lambda: convergence(args.iterations, mults, args.eval_every)),
                      ("ablation", lambda: module_ablation(args.iterations, args.out, args.scene)),
-                     ("ceiling", lambda: ceiling(args.iterations))):
+                     ("ceiling", lambda: ceiling(args.iterations)),
+                     ("odometry_poses", lambda: odometry_poses(args.seeds, args.registration))):
         if getattr(args, flag):
             result = fn()
             name = f"{flag}_{args.scene}" if flag == "ablation" and args.scene != "street" else flag
