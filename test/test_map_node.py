@@ -61,8 +61,11 @@ def test_replay_optimize_and_publish_a_map_better_than_the_radar_map(recording, 
     odoms = ros_probe.record(Odometry, "/odom")
     maps = ros_probe.record(PointCloud2, f"{NODE}/optimized_map", latched=True)
     status = ros_probe.record(DiagnosticArray, f"{NODE}/status")
+    # planar registration: a car on the level simulated street, as in make demo (the 6-DoF registration's height
+    # drift there is chaotic: it made this map test depend on the machine's floating point)
     odom = start_node([exe("odom_node"), "--ros-args", "--params-file", str(recording / "extrinsics.yaml"),
-                       "-p", "input.qos:=reliable", "-p", f"output.dir:={tmp_path / 'odom'}"], tmp_path / "odom.log")
+                       "-p", "input.qos:=reliable", "-p", f"output.dir:={tmp_path / 'odom'}",
+                       "-p", "registration.planar:=true"], tmp_path / "odom.log")
     mapper = None
     try:
         mapper = _map_node(tmp_path, recording, "optimizer.iterations:=200")
@@ -116,10 +119,13 @@ def test_replay_optimize_and_publish_a_map_better_than_the_radar_map(recording, 
     # same images and poses them as the nodes did
     from super4dr_core.config import from_dict
     from super4dr_core.mapping.config import GatherConfig
-    from super4dr_core.mapping.inputs import load_recording
+    from super4dr_core.mapping.inputs import load_recording, recording_config
 
     online = spool.keyframes()
-    offline = load_recording(recording, keyframes=from_dict(GatherConfig, {"min_distance_m": 1.0})).keyframes
+    config = recording_config(recording)
+    config.registration.planar = True
+    offline = load_recording(recording, config=config,
+                             keyframes=from_dict(GatherConfig, {"min_distance_m": 1.0})).keyframes
     assert len(online) > 5 and [k.stamp_ns for k in offline] == [k.stamp_ns for k in online]
     for a, b in zip(offline, online, strict=True):
         np.testing.assert_allclose(a.camera.T_world_camera, b.camera.T_world_camera, atol=1e-6)

@@ -134,11 +134,12 @@ def test_reset_clears_state():
     assert invert(odo.last_pose).shape == (4, 4)
 
 
-def test_motion_prior_holds_height_under_a_narrow_vertical_field_of_view():
-    """Simulated street, 15 s, seed 0: without the prior the height drifts metres (measured 6.7 m at most, t_rel
-    0.065); with it the height stays within 1 m (0.97 m, t_rel 0.027). Not general: on seeds 1-3 the height drifts
-    4-11 m with the prior too (max errors 5.6 / 11.1 / 4.2 m with it, 4.7 / 8.8 / 5.5 without): the radar's
-    narrow elevation leaves the pitch drifting, and the height follows it (an open weakness, not solved here)."""
+def test_planar_registration_holds_the_height_where_the_6dof_one_drifts():
+    """Simulated street (level ground), 15 s, seed 0: the 6-DoF registration's height drifts metres (the radar's
+    narrow elevation leaves the pitch drifting, the height follows it): 10.8 m at most without the motion prior, 7.2 m
+    with it (on 2026-12-17's machine; 6.7 and 0.97 m on an earlier one: the 6-DoF drift is chaotic, which is why the
+    prior's effect is not asserted here); the planar registration (yaw and x, y per step) holds it within 0.44 m
+    (0.15 m on seed 1)."""
     from super4dr_core.config import from_dict
     from super4dr_core.pipeline import OdometryPipeline, PipelineConfig
     from super4dr_core.sim.config import SimConfig
@@ -148,15 +149,12 @@ def test_motion_prior_holds_height_under_a_narrow_vertical_field_of_view():
     scans = [sim.radar_scan(k).scan for k in range(len(sim.radar_times))]
     gt = sim.ground_truth(sim.radar_times)
     result = {}
-    for name, prior in (("off", []), ("on", list(PipelineConfig().registration.motion_prior_std))):
-        p = OdometryPipeline(from_dict(PipelineConfig, {"extrinsics": sim.extrinsics(),
-                                                        "registration": {"motion_prior_std": prior}}))
+    for name, registration in (("6dof_without_prior", {"motion_prior_std": []}), ("planar", {"planar": True})):
+        p = OdometryPipeline(from_dict(PipelineConfig, {"extrinsics": sim.extrinsics(), "registration": registration}))
         for s in scans:
             p.process(s)
-        traj = p.trajectory()
-        result[name] = (np.abs(traj.poses[:, 2, 3] - gt.poses[:, 2, 3]).max(), evaluate_odometry(gt, traj).t_rel)
-    assert result["off"][0] > 2.0 and result["on"][0] < 1.0
-    assert result["on"][1] < 0.6 * result["off"][1]
+        result[name] = np.abs(p.trajectory().poses[:, 2, 3] - gt.poses[:, 2, 3]).max()
+    assert result["6dof_without_prior"] > 2.0 and result["planar"] < 1.0, result
 
 
 def test_motion_prior_needs_six_positive_values():
