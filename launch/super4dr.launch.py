@@ -16,6 +16,8 @@ from launch_ros.actions import Node
 
 from launch import LaunchDescription
 
+MAP_INPUT = [("radar/points", "radar/static_points")]  # map_optimizer_node gathers odom_node's static points
+
 
 def generate_launch_description() -> LaunchDescription:
     share = get_package_share_directory("super4dr_ros")
@@ -39,10 +41,13 @@ def generate_launch_description() -> LaunchDescription:
              output="screen", condition=no_extrinsics),
         Node(package="super4dr_ros", executable="odom_node", name="super4dr_odometry",
              parameters=[params, extrinsics], output="screen", condition=IfCondition(has_extrinsics)),
+        # the map is made of the odometry's static points of each scan (movers and ghosts removed), not every raw
+        # radar point: radar/points remapped to odom_node's radar/static_points
         Node(package="super4dr_ros", executable="map_optimizer_node", name="super4dr_map_optimizer",
-             parameters=[map_params], output="screen", condition=no_extrinsics),
+             parameters=[map_params], remappings=MAP_INPUT, output="screen", condition=no_extrinsics),
         Node(package="super4dr_ros", executable="map_optimizer_node", name="super4dr_map_optimizer",
-             parameters=[map_params, extrinsics], output="screen", condition=IfCondition(has_extrinsics)),
+             parameters=[map_params, extrinsics], remappings=MAP_INPUT, output="screen",
+             condition=IfCondition(has_extrinsics)),
         ExecuteProcess(
             cmd=["super4dr", "replay", bag, "--rate", LaunchConfiguration("rate")],
             condition=IfCondition(PythonExpression(["'", bag, "' != ''"])),

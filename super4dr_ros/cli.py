@@ -15,7 +15,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from super4dr_ros.replay import ReplayOptions, replay
 
     options = ReplayOptions(rate=args.rate, topics=args.topics, start_s=args.start, duration_s=args.duration,
-                            loop=args.loop, wait_subscribers_s=args.wait, min_subscribers=args.subscribers)
+                            loop=args.loop, wait_subscribers_s=args.wait, min_subscribers=args.subscribers,
+                            every_topic=args.every_topic)
     rclpy.init()
     try:
         n = replay(args.bag, options, log=lambda m: print(m, file=sys.stderr))
@@ -40,6 +41,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--subscribers", type=int, default=1,
                    help="start once some topic has this many subscribers (e.g. 2 for two nodes on one topic; 0: "
                         "do not wait)")
+    r.add_argument("--every-topic", action="store_true",
+                   help="--subscribers on every replayed topic (e.g. two nodes on topics of their own)")
     r.set_defaults(func=_cmd_replay)
     return parser
 

@@ -173,7 +173,9 @@ def _start(demo: _Demo, args: argparse.Namespace) -> tuple[Any, Any]:
         spool = out / "spool"
         shutil.rmtree(spool, ignore_errors=True)  # a fresh run (a restarted node would resume it)
         shutil.rmtree(out / "maps", ignore_errors=True)
-        mapper = start([str(bindir / "map_optimizer_node"), "--ros-args", *params, "-p", f"spool_dir:={spool}",
+        # it gathers the odometry's static points of each scan (as the offline `load_recording`), not the raw ones
+        mapper = start([str(bindir / "map_optimizer_node"), "--ros-args", *params,
+                        "-r", "radar/points:=radar/static_points", "-p", f"spool_dir:={spool}",
                         "-p", f"output_dir:={out / 'maps'}", "-p", "input.qos:=reliable",
                         "-p", f"optimizer.iterations:={args.iterations}",
                         "-p", f"optimizer.max_gaussians:={args.max_gaussians}",
@@ -197,11 +199,12 @@ def _replay(demo: _Demo, probe: Any, odom: Any, mapper: Any) -> None:
         raise NodeNotReady(f"odom_node is ready but /odom did not connect in 30 s; its last log lines:\n"
                            f"{log_tail(out / 'odom_node.log')}")
     if mapper is not None:
-        _wait_odom_connected(probe, out)
+        _wait_nodes_connected(probe, out)
     t = time.monotonic()
-    # with both nodes on the radar topic, the replay starts once it has matched the two
+    # the radar goes to odom_node, the camera to the map optimizer (it takes odom_node's static points): the
+    # replay starts once every topic has matched its node
     replay = subprocess.Popen([str(Path(sys.prefix) / "bin" / "super4dr"), "replay", str(demo.bag),
-                               "--rate", str(demo.rate), "--subscribers", "2" if demo.mapping else "1",
+                               "--rate", str(demo.rate), "--subscribers", "1", "--every-topic",
                                "--topics", "/radar/points", *(demo.camera if demo.mapping else [])],
                               start_new_session=True)
     probe.spin_until(lambda: len(demo.odoms) >= demo.n_scans, demo.n_scans * 0.1 / demo.rate + 60)
@@ -211,31 +214,20 @@ def _replay(demo: _Demo, probe: Any, odom: Any, mapper: Any) -> None:
     print(f"demo: {saved.message}")
 
 
-def _wait_odom_connected(probe: Any, out: Path, timeout_s: float = 30.0) -> None:
-    """Until both ends of the map optimizer's `/odom` say they are matched: odom_node's publisher with the probe
-    and the map optimizer (`odom_subscribers`), the map optimizer's subscription with odom_node (`odom_publishers`),
-    both on /diagnostics. Each node's discovery of the other is its own: the probe's match says nothing
-    of it, and the poses published before it would be lost to the keyframes."""
-    from diagnostic_msgs.msg import DiagnosticArray
+# the links from odom_node to map_optimizer_node, each end as its node reports it on /diagnostics: /odom (odom_node's
+# publisher with the map optimizer and a probe; the map optimizer's subscription) and the static points
+NODE_LINKS = {"odom_subscribers": 2, "odom_publishers": 1, "static_points_subscribers": 1, "radar_publishers": 1}
 
-    seen = {"odom_subscribers": 0, "odom_publishers": 0}
 
-    def note(msg: Any) -> None:
-        for st in msg.status:
-            for kv in st.values:
-                if kv.key in seen and kv.value.isdigit():
-                    seen[kv.key] = int(kv.value)
-
-    sub = probe.node.create_subscription(DiagnosticArray, "/diagnostics", note, 10)  # both nodes report there
-    try:
-        ok = probe.spin_until(lambda: seen["odom_subscribers"] >= 2 and seen["odom_publishers"] >= 1, timeout_s)
-    finally:
-        probe.node.destroy_subscription(sub)
+def _wait_nodes_connected(probe: Any, out: Path, timeout_s: float = 30.0) -> None:
+    """Until both ends of both links from odom_node to the map optimizer say they are matched (NODE_LINKS). Each
+    node's discovery of the other is its own: the probe's match says nothing of it, and what is published before
+    it would be lost to the keyframes."""
+    ok, seen = probe.wait_diagnostics(NODE_LINKS, timeout_s)
     if not ok:
-        raise NodeNotReady(f"/odom between odom_node and map_optimizer_node did not connect in {timeout_s:.0f} s "
-                           f"(odom_node: {seen['odom_subscribers']} subscribers of 2, map optimizer: "
-                           f"{seen['odom_publishers']} publishers of 1); the map optimizer's last log lines:\n"
-                           f"{log_tail(out / 'map_optimizer_node.log')}")
+        raise NodeNotReady(f"odom_node and map_optimizer_node did not connect in {timeout_s:.0f} s (matched / "
+                           f"needed: {', '.join(f'{k} {seen[k]}/{n}' for k, n in NODE_LINKS.items())}); the map "
+                           f"optimizer's last log lines:\n{log_tail(out / 'map_optimizer_node.log')}")
 
 
 def _collect_map(demo: _Demo, probe: Any) -> None:

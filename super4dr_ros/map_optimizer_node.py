@@ -72,7 +72,7 @@ class MapOptimizerNode(Node):
         self._published_job: str | None = None
         self._jobs_started = self._existing_jobs()
         in_qos = input_qos(c.input.qos)
-        self.create_subscription(PointCloud2, "radar/points", self.on_cloud, in_qos)
+        self.radar_sub = self.create_subscription(PointCloud2, "radar/points", self.on_cloud, in_qos)
         self.odom_sub = self.create_subscription(Odometry, "odom", self.on_odom, QoSProfile(depth=200))
         self.create_subscription(CameraInfo, "camera/camera_info", self.on_info, in_qos)
         if c.input.image_transport in ("raw", "both"):
@@ -188,7 +188,8 @@ class MapOptimizerNode(Node):
         values = {"keyframes_gathered": g.keyframes, "scans_gathered": g.scans, "dropped": g.dropped,
                   "spool_bytes": self.spool.bytes, "spool_dropped_scans": self.spool.dropped_scans,
                   "spool_dropped_keyframes": self.spool.dropped_keyframes,
-                  "odom_publishers": self.odom_sub.get_publisher_count()}
+                  "odom_publishers": self.odom_sub.get_publisher_count(),
+                  "radar_publishers": self.radar_sub.get_publisher_count()}
         state = "idle"
         level, reasons = self._health(values)
         if self.job is not None:

@@ -39,7 +39,8 @@ RUNTIME = ("preprocess.m??_range_m", "preprocess.m??_height_m", "preprocess.min_
            "registration.min_correspondences", "registration.max_rotation_deviation_deg", "registration.motion_*_std",
            "doppler.*", "map.publish_period_s", "output.dir")
 SUMMARY = ("Radar odometry: sensor_msgs/PointCloud2 on `radar/points` (x y z, optional radial velocity and RCS) in;\n"
-           "nav_msgs/Odometry on `odom`, `path`, the accumulated map on `map` and the odom -> base TF out.\n"
+           "nav_msgs/Odometry on `odom`, `path`, the accumulated map on `map`, each scan's static points on\n"
+           "`radar/static_points` and the odom -> base TF out.\n"
            "Services ~/reset and ~/save_map (std_srvs/Trigger); health on /diagnostics.")
 
 
@@ -75,6 +76,10 @@ class OdomNode(Node):
         # each scan's Doppler velocity of the base frame (what a radar-inertial filter fuses, as REVE's twist)
         self.velocity_pub = self.create_publisher(TwistWithCovarianceStamped, "ego_velocity", 50)
         self.map_pub = self.create_publisher(PointCloud2, "map", latched_qos())
+        # each scan's points the odometry kept and registered (movers and ghosts by Doppler, out-of-range and
+        # voxel-thinned points removed), in the frame it runs in (the cloud's; the base's with several radars), at
+        # the scan's stamp: what its map is made of, and what map_optimizer_node gathers (remap its radar/points)
+        self.static_pub = self.create_publisher(PointCloud2, "radar/static_points", 50)
         self.create_service(Trigger, "~/reset", self.on_reset)
         self.create_service(Trigger, "~/save_map", self.on_save_map)
         self._map_published = -np.inf  # time.monotonic() of the last map and path publication
@@ -120,6 +125,9 @@ class OdomNode(Node):
             self.get_logger().warning(f"scan at {scan.stamp_ns * 1e-9:.3f} s: {estimate.message} ({self._fallbacks} "
                                       "such scans so far; the rate is on /diagnostics)", throttle_duration_sec=1.0)
         self.publish_estimate(estimate)
+        if self.static_pub.get_subscription_count():
+            frame = self.config.frames.base if sensor else msg.header.frame_id
+            self.static_pub.publish(xyz_to_pointcloud2(estimate.step.points_radar, estimate.stamp_ns, frame))
         t_odom = time.perf_counter()
         self.pipeline.integrate(estimate)  # after publishing: the map is not on the latency path
         period = self.config.map.publish_period_s
@@ -174,7 +182,8 @@ class OdomNode(Node):
             ("out_of_order", self._out_of_order),
             ("scans_last_s", len(timings)), ("max_ms_to_odom", f"{odom_ms:.1f}"), ("max_ms_per_scan", f"{scan_ms:.1f}"),
             ("topic", topic), ("qos", self.config.input.qos),
-            ("odom_subscribers", self.odom_pub.get_subscription_count()))]
+            ("odom_subscribers", self.odom_pub.get_subscription_count()),
+            ("static_points_subscribers", self.static_pub.get_subscription_count()))]
         array = DiagnosticArray(status=[status])
         array.header.stamp = self.get_clock().now().to_msg()
         array.header.frame_id = self.config.frames.base

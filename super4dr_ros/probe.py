@@ -46,6 +46,26 @@ class RosProbe:
             self.executor.spin_once(timeout_sec=0.05)
         return condition()
 
+    def wait_diagnostics(self, need: dict[str, int], timeout_s: float) -> tuple[bool, dict[str, int]]:
+        """Until the integer values `need` names reach their counts on /diagnostics (each the last one reported,
+        by any node); whether they did, and the values seen."""
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        seen = dict.fromkeys(need, 0)
+
+        def note(msg: Any) -> None:
+            for st in msg.status:
+                for kv in st.values:
+                    if kv.key in seen and kv.value.isdigit():
+                        seen[kv.key] = int(kv.value)
+
+        sub = self.node.create_subscription(DiagnosticArray, "/diagnostics", note, 10)
+        try:
+            ok = self.spin_until(lambda: all(seen[k] >= n for k, n in need.items()), timeout_s)
+        finally:
+            self.node.destroy_subscription(sub)
+        return ok, seen
+
     def trigger(self, service: str, timeout_s: float = 10.0) -> Any:
         """Call a std_srvs/Trigger service; TimeoutError if it is not there or does not answer."""
         from std_srvs.srv import Trigger

@@ -24,6 +24,7 @@ class ReplayOptions:
     loop: bool = False
     wait_subscribers_s: float = 10.0
     min_subscribers: int = 1
+    every_topic: bool = False  # min_subscribers on every topic (each node has its own topics), not on some one
     settle_s: float = 1.0  # after the first match, how long the matched subscribers must stay the same
 
 
@@ -71,16 +72,17 @@ def replay(bag_path: str | Path, options: ReplayOptions, *, log: Callable[[str],
 
 def _wait_for_subscribers(node: Any, pubs: dict[str, Any], options: ReplayOptions,
                           log: Callable[[str], None]) -> None:
-    """Until some topic has `min_subscribers` matched and, for `settle_s`, every subscriber the graph knows of has
-    been matched with no new one appearing (else, with two nodes on one topic, the later-discovered one would miss
-    the first messages: discovery of a fresh process takes a moment)."""
+    """Until some topic (`every_topic`: every topic) has `min_subscribers` matched and, for `settle_s`, every
+    subscriber the graph knows of has been matched with no new one appearing (else, with two nodes on one topic,
+    the later-discovered one would miss the first messages: discovery of a fresh process takes a moment)."""
     if options.min_subscribers <= 0:
         return
     deadline = time.monotonic() + options.wait_subscribers_s
     since, last = None, None
     while time.monotonic() < deadline:
         matched = {t: p.get_subscription_count() for t, p in pubs.items()}
-        ok = (any(m >= options.min_subscribers for m in matched.values())
+        enough = all if options.every_topic else any
+        ok = (enough(m >= options.min_subscribers for m in matched.values())
               and all(matched[t] >= node.count_subscribers(t) for t in pubs))
         if ok and matched == last:
             if time.monotonic() - since >= options.settle_s:

@@ -22,8 +22,9 @@ def recording(street_recording):
     return street_recording(8.0, 5)
 
 
-def _map_node(tmp_path, recording, *params: str):
+def _map_node(tmp_path, recording, *params: str, remap: tuple[str, str] | None = None):
     args = [exe("map_optimizer_node"), "--ros-args", "--params-file", str(recording / "extrinsics.yaml"),
+            *(["-r", f"{remap[0]}:={remap[1]}"] if remap else []),
             "-p", f"spool_dir:={tmp_path / 'spool'}", "-p", f"output_dir:={tmp_path / 'maps'}",
             "-p", "input.qos:=reliable", "-p", "status_period_s:=0.2", "-p", "keyframes.min_distance_m:=1.0"]
     for p in params:
@@ -57,6 +58,7 @@ def test_replay_optimize_and_publish_a_map_better_than_the_radar_map(recording, 
     from super4dr_core.io.bags import BagReader
     from super4dr_core.io.ply import read_points_ply
     from super4dr_core.mapping.spool import KeyframeSpool
+    from super4dr_ros.demo import NODE_LINKS
 
     odoms = ros_probe.record(Odometry, "/odom")
     maps = ros_probe.record(PointCloud2, f"{NODE}/optimized_map", latched=True)
@@ -68,17 +70,22 @@ def test_replay_optimize_and_publish_a_map_better_than_the_radar_map(recording, 
                        "-p", "registration.planar:=true"], tmp_path / "odom.log")
     mapper = None
     try:
-        mapper = _map_node(tmp_path, recording, "optimizer.iterations:=200")
+        # it gathers odom_node's static points (as make demo and the launch file)
+        mapper = _map_node(tmp_path, recording, "optimizer.iterations:=200",
+                           remap=("radar/points", "radar/static_points"))
         assert ros_probe.spin_until(lambda: ros_probe.node.count_publishers("/odom") > 0, 30), "odom_node not up"
         _wait_service(ros_probe, f"{NODE}/optimize")
+        linked, seen = ros_probe.wait_diagnostics(NODE_LINKS, 60)
+        assert linked, seen
         early = ros_probe.trigger(f"{NODE}/optimize")
         assert not early.success and "no keyframes" in early.message
         with BagReader(recording) as bag:
             n_scans = bag.count("/radar/points")
-        # both nodes take the radar: start once the replay has matched the two (a fresh process discovers one,
-        # then the other; with one, the later one could miss the first scans)
-        replay = start([exe("super4dr"), "replay", str(recording), "--rate", "2", "--subscribers", "2", "--topics",
-                        "/radar/points", "/camera/image_raw", "/camera/camera_info"], tmp_path / "replay.log")
+        # odom_node takes the radar, the map node the camera: start once every topic has matched its node (a fresh
+        # process discovers one, then the other; the later one could miss the first messages)
+        replay = start([exe("super4dr"), "replay", str(recording), "--rate", "2", "--subscribers", "1",
+                        "--every-topic", "--topics", "/radar/points", "/camera/image_raw", "/camera/camera_info"],
+                       tmp_path / "replay.log")
         assert ros_probe.spin_until(lambda: len(odoms) >= n_scans, 90), f"{len(odoms)} of {n_scans} odometry"
         assert replay.wait(30) == 0, (tmp_path / "replay.log").read_text()
         ros_probe.spin_until(lambda: False, 1.0)
@@ -124,9 +131,11 @@ def test_replay_optimize_and_publish_a_map_better_than_the_radar_map(recording, 
     online = spool.keyframes()
     config = recording_config(recording)
     config.registration.planar = True
-    offline = load_recording(recording, config=config,
-                             keyframes=from_dict(GatherConfig, {"min_distance_m": 1.0})).keyframes
+    loaded = load_recording(recording, config=config, keyframes=from_dict(GatherConfig, {"min_distance_m": 1.0}))
+    offline = loaded.keyframes
     assert len(online) > 5 and [k.stamp_ns for k in offline] == [k.stamp_ns for k in online]
+    # and the same radar map: the odometry's static points of each scan (float32 on the wire: a voxel or two)
+    assert abs(len(raw) - len(loaded.points)) <= 0.01 * len(loaded.points), (len(raw), len(loaded.points))
     for a, b in zip(offline, online, strict=True):
         np.testing.assert_allclose(a.camera.T_world_camera, b.camera.T_world_camera, atol=1e-6)
         np.testing.assert_array_equal(a.image, b.image)

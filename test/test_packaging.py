@@ -34,8 +34,11 @@ def test_ament_index_knows_the_package():
 
     launch = (share / "launch" / "super4dr.launch.py").read_text()
     ast.parse(launch)
-    for needle in ('executable="odom_node"', 'executable="map_optimizer_node"', '"rviz", "super4dr.rviz"'):
+    for needle in ('executable="odom_node"', 'executable="map_optimizer_node"', '"rviz", "super4dr.rviz"',
+                   # the map optimizer gathers odom_node's static points, as make demo does
+                   'MAP_INPUT = [("radar/points", "radar/static_points")]'):
         assert needle in launch, needle
+    assert launch.count("remappings=MAP_INPUT") == launch.count('executable="map_optimizer_node"')
     assert (share / "config" / "fastdds_loopback.xml").exists()
 
 
