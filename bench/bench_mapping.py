@@ -107,8 +107,7 @@ def demo_job(seed: int, poses: str, registration: str) -> dict:
     from super4dr_core.sim.record import cached_recording
 
     rec, _ = cached_recording("out/demo/cache", from_dict(SimConfig, {"seed": seed}), progress=True)
-    config = recording_config(rec)
-    config.registration.planar = registration == "planar"
+    config = recording_config(rec, planar=registration == "planar")
     inp = load_recording(rec, poses=poses, config=config, keyframes=GatherConfig(), max_keyframes=60)
     cfg = from_dict(MapOptimizerConfig, {"iterations": 500, "max_gaussians": 120_000, "width": 160})
     opt = MapOptimizer(cfg)

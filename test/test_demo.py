@@ -47,8 +47,7 @@ def test_demo_simulates_replays_and_reports(tmp_path):
     (recording,) = (out / "cache").glob("sim_street_*")
     online = KeyframeSpool(out / "spool").keyframes()
     assert metrics["registration"] == "planar"  # the simulated street: a car on level ground
-    config = recording_config(recording)
-    config.registration.planar = True
+    config = recording_config(recording, planar=True)
     offline = load_recording(recording, config=config, keyframes=GatherConfig()).keyframes
     assert len(online) > 5 and [k.stamp_ns for k in offline] == [k.stamp_ns for k in online]
     for a, b in zip(offline, online, strict=True):

@@ -129,8 +129,7 @@ def test_replay_optimize_and_publish_a_map_better_than_the_radar_map(recording, 
     from super4dr_core.mapping.inputs import load_recording, recording_config
 
     online = spool.keyframes()
-    config = recording_config(recording)
-    config.registration.planar = True
+    config = recording_config(recording, planar=True)
     loaded = load_recording(recording, config=config, keyframes=from_dict(GatherConfig, {"min_distance_m": 1.0}))
     offline = loaded.keyframes
     assert len(online) > 5 and [k.stamp_ns for k in offline] == [k.stamp_ns for k in online]

@@ -36,10 +36,14 @@ from super4dr_core.types import Trajectory
 __all__ = ["MappingInput", "load_llff", "load_recording", "recording_config"]
 
 
-def recording_config(path: str | Path) -> PipelineConfig:
-    """The pipeline config of a recording folder: its extrinsics.yaml where it has one, else the defaults."""
+def recording_config(path: str | Path, *, planar: bool | None = None) -> PipelineConfig:
+    """The pipeline config of a recording folder: its extrinsics.yaml where it has one, else the defaults;
+    `planar` (when given) sets `registration.planar` (the planar registration, as `make demo` on its street)."""
     ext = Path(path) / "extrinsics.yaml"
-    return load_yaml(PipelineConfig, ext) if ext.exists() else from_dict(PipelineConfig, {})
+    config = load_yaml(PipelineConfig, ext) if ext.exists() else from_dict(PipelineConfig, {})
+    if planar is not None:
+        config.registration.planar = planar
+    return config
 
 
 def load_recording(path: str | Path, *, poses: str = "odometry", config=None, radar_topic: str = "/radar/points",
