@@ -8,7 +8,10 @@ evaluated too: the per-seed means, their spread over seeds, and the gain of trai
 minus untrained, per seed) against that spread. Slow: about 5 x 4 min per seed on two cores.
 
     python bench/bench_odometry_loo.py [--data ../shared/data/vod_radar_xyz] [--seeds 0 1 2] [--config YAML]
-                                       [--out out/bench/odometry_loo.json]
+                                       [--planar] [--out out/bench/odometry_loo.json]
+
+--planar also evaluates every network (trained and untrained) refined by the planar registration
+(`registration.planar`: the network's yaw, the registration's x, y), reported as planar_t_rel / planar_r_rel.
 """
 
 from __future__ import annotations
@@ -35,22 +38,24 @@ from super4dr_core.odometry.train import (  # noqa: E402
 )
 
 METRICS = ("network_t_rel", "network_r_rel", "refined_t_rel", "refined_r_rel")
+PLANAR = ("planar_t_rel", "planar_r_rel")
 
 
 def summarise(rows: list[dict]) -> dict:
     """Per seed the fold means of the trained and the untrained network and their difference; over seeds the
     mean and the spread (sample std and max - min) of each."""
     seeds = sorted({r["seed"] for r in rows})
+    metrics = METRICS + tuple(k for k in PLANAR if all(k in r for r in rows))
     per_seed = {}
     for seed in seeds:
         mine = [r for r in rows if r["seed"] == seed]
-        trained = {k: float(np.mean([r[k] for r in mine])) for k in METRICS}
-        untrained = {k: float(np.mean([r["untrained"][k] for r in mine])) for k in METRICS}
+        trained = {k: float(np.mean([r[k] for r in mine])) for k in metrics}
+        untrained = {k: float(np.mean([r["untrained"][k] for r in mine])) for k in metrics}
         per_seed[seed] = {"trained": trained, "untrained": untrained,
-                          "gain": {k: untrained[k] - trained[k] for k in METRICS}}
+                          "gain": {k: untrained[k] - trained[k] for k in metrics}}
     out = {"per_seed": per_seed}
     for part in ("trained", "untrained", "gain"):
-        values = {k: [per_seed[s][part][k] for s in seeds] for k in METRICS}
+        values = {k: [per_seed[s][part][k] for s in seeds] for k in metrics}
         out[part] = {k: {"mean": float(np.mean(v)), "std": float(np.std(v, ddof=1)) if len(v) > 1 else 0.0,
                          "range": float(np.ptp(v))} for k, v in values.items()}
     return out
@@ -62,6 +67,7 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=Path("out/bench/odometry_loo.json"))
     ap.add_argument("--seeds", type=int, nargs="+", default=[0], help="training seeds (default: the recipe's 0)")
     ap.add_argument("--config", type=Path, default=CONFIG, help="training config (default: the shipped recipe's)")
+    ap.add_argument("--planar", action="store_true", help="also evaluate with the planar registration")
     args = ap.parse_args()
     bags = sorted(p.parent for p in args.data.glob("*/metadata.yaml"))
     if len(bags) < 2:
@@ -77,9 +83,9 @@ def main() -> int:
                 cfg.seed = seed
                 start, ckpt = Path(tmp) / f"untrained_{seed}.pt", Path(tmp) / f"without_{held.name}_{seed}.pt"
                 save_untrained(cfg, start)
-                untrained = evaluate(start, held)
+                untrained = evaluate(start, held, planar=args.planar)
                 train([s for name, s in seqs.items() if name != held.name], cfg, ckpt)
-                metrics = evaluate(ckpt, held)
+                metrics = evaluate(ckpt, held, planar=args.planar)
                 rows.append({"seed": seed, "held_out": held.name, **metrics, "untrained": untrained})
                 report({"variant": f"seed {seed} {held.name}", **metrics})
                 report({"variant": "  its untrained start", **untrained})
