@@ -94,9 +94,10 @@ def quality(iterations: int) -> dict:
     return out
 
 
-def demo_job(seed: int, poses: str, registration: str) -> dict:
+def demo_job(seed: int, poses: str, registration: str, refine_poses: bool = False) -> dict:
     """The demo's map job offline on the street of `seed` (30 s): odometry ("planar" or "6dof" registration) or
-    ground-truth poses; the raw and optimized maps against the reference moved into the odometry frame."""
+    ground-truth poses; the raw and optimized maps against the reference moved into the odometry frame.
+    `refine_poses`: with the keyframe pose refinement (`poses.enabled`)."""
     from super4dr_core.eval.maps import evaluate_maps_in_views
     from super4dr_core.eval.trajectory import world_in_odom
     from super4dr_core.geometry import transform_points
@@ -109,7 +110,8 @@ def demo_job(seed: int, poses: str, registration: str) -> dict:
     rec, _ = cached_recording("out/demo/cache", from_dict(SimConfig, {"seed": seed}), progress=True)
     config = recording_config(rec, planar=registration == "planar")
     inp = load_recording(rec, poses=poses, config=config, keyframes=GatherConfig(), max_keyframes=60)
-    cfg = from_dict(MapOptimizerConfig, {"iterations": 500, "max_gaussians": 120_000, "width": 160})
+    cfg = from_dict(MapOptimizerConfig, {"iterations": 500, "max_gaussians": 120_000, "width": 160,
+                                         "poses": {"enabled": refine_poses}})
     opt = MapOptimizer(cfg)
     res = opt.run(inp.points, inp.keyframes)
     m = evaluate(res, inp, opt)
@@ -126,13 +128,15 @@ def demo_job(seed: int, poses: str, registration: str) -> dict:
     return out
 
 
-def odometry_poses(seeds: list[int], registrations: list[str]) -> dict:
+def odometry_poses(seeds: list[int], registrations: list[str], refine_poses: bool = False) -> dict:
+    """The demo's job from ground-truth poses and from each registration's odometry (`refine_poses`: the odometry
+    runs with the keyframe pose refinement) on each street seed, against issue 22's targets."""
     out = {}
     for seed in seeds:
         gt = demo_job(seed, "ground_truth", "6dof")
         row = {"ground_truth": gt}
         for reg in registrations:
-            o = demo_job(seed, "odometry", reg)
+            o = demo_job(seed, "odometry", reg, refine_poses=refine_poses)
             o.update({"vs_radar_map": o["fscore"] / max(o["fscore_raw"], 1e-9),
                       "vs_ground_truth_poses": o["fscore"] / max(gt["fscore"], 1e-9),
                       "psnr_gap_db": gt["test_psnr_db"] - o["test_psnr_db"]})
@@ -246,6 +250,8 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="--odometry-poses: street seeds")
     ap.add_argument("--registration", nargs="+", choices=("planar", "6dof"), default=["planar"],
                     help="--odometry-poses: the odometry's registration")
+    ap.add_argument("--refine-poses", dest="refine_poses", action="store_true",
+                    help="--odometry-poses: the odometry runs with the keyframe pose refinement (poses.enabled)")
     ap.add_argument("--scene", choices=sorted(SCENES), default="street", help="--ablation: the scene")
     ap.add_argument("--multipliers", default="1,4", help="--convergence: the run lengths, in --iterations")
     ap.add_argument("--eval-every", dest="eval_every", type=int, default=250,
@@ -262,7 +268,7 @@ def main() -> int:
                      ("convergence", lambda: convergence(args.iterations, mults, args.eval_every)),
                      ("ablation", lambda: module_ablation(args.iterations, args.out, args.scene)),
                      ("ceiling", lambda: ceiling(args.iterations)),
-                     ("odometry_poses", lambda: odometry_poses(args.seeds, args.registration))):
+                     ("odometry_poses", lambda: odometry_poses(args.seeds, args.registration, args.refine_poses))):
         if getattr(args, flag):
             result = fn()
             name = f"{flag}_{args.scene}" if flag == "ablation" and args.scene != "street" else flag

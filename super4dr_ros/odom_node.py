@@ -125,10 +125,10 @@ class OdomNode(Node):
             self.get_logger().warning(f"scan at {scan.stamp_ns * 1e-9:.3f} s: {estimate.message} ({self._fallbacks} "
                                       "such scans so far; the rate is on /diagnostics)", throttle_duration_sec=1.0)
         self.publish_estimate(estimate)
+        t_odom = time.perf_counter()
         if self.static_pub.get_subscription_count():
             frame = self.config.frames.base if sensor else msg.header.frame_id
             self.static_pub.publish(xyz_to_pointcloud2(estimate.step.points_radar, estimate.stamp_ns, frame))
-        t_odom = time.perf_counter()
         self.pipeline.integrate(estimate)  # after publishing: the map is not on the latency path
         period = self.config.map.publish_period_s
         if period > 0 and time.monotonic() - self._map_published >= period:
