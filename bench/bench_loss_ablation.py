@@ -118,6 +118,8 @@ def main() -> int:
         base["epochs"] = args.epochs
     seeds = args.seeds if args.seeds is not None else [base["seed"]]
     rows = []
+    prepared: dict[str, list] = {}  # the training bags, prepared once per (teacher, network) config: every
+    # variant and seed here shares one (the terms and the seed do not change the preparation)
     with tempfile.TemporaryDirectory() as tmp:
         for seed in seeds:
             untrained = Path(tmp) / "untrained.pt"
@@ -132,8 +134,11 @@ def main() -> int:
                     data["losses"][term] = term in terms
                 data["losses"]["clusters"] = "no_clusters" not in terms
                 cfg = from_dict(TrainConfig, data)
-                seqs = [load_sequence(b, cfg.network, gt_topic=None, teacher=teacher_of(cfg))
-                        for b in bags if b.name != args.holdout]
+                key = repr((teacher_of(cfg), cfg.network))
+                if key not in prepared:
+                    prepared[key] = [load_sequence(b, cfg.network, gt_topic=None, teacher=teacher_of(cfg))
+                                     for b in bags if b.name != args.holdout]
+                seqs = prepared[key]
                 ckpt = Path(tmp) / "ckpt.pt"
                 ckpt.unlink(missing_ok=True)
                 train(seqs, cfg, ckpt)

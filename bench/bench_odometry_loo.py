@@ -26,7 +26,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bench_loss_ablation import CONFIG, evaluate, report  # noqa: E402
+from bench_loss_ablation import CONFIG, METRICS, evaluate, report  # noqa: E402
 
 from super4dr_core.config import load_yaml  # noqa: E402
 from super4dr_core.odometry.train import (  # noqa: E402
@@ -37,7 +37,6 @@ from super4dr_core.odometry.train import (  # noqa: E402
     train,
 )
 
-METRICS = ("network_t_rel", "network_r_rel", "refined_t_rel", "refined_r_rel")
 PLANAR = ("planar_t_rel", "planar_r_rel")
 
 

@@ -49,6 +49,11 @@ def _pick_recording(out: Path, bag: Path | None, seconds: float) -> tuple[Path, 
 MAP_NODE = "/super4dr_map_optimizer"
 ODOMETRY_MODE = {True: "planar", False: "6-DoF"}
 NODE_READY_TIMEOUT_S = 300.0  # generous: a node's first start without `make setup` compiles its kernels
+# map_optimizer_node gathers odom_node's static points, not the raw scans (as the launch file's MAP_INPUT)
+MAP_INPUT_REMAP = "radar/points:=radar/static_points"
+# the links from odom_node to map_optimizer_node, each end as its node reports it on /diagnostics: /odom (odom_node's
+# publisher with the map optimizer and a probe; the map optimizer's subscription) and the static points
+NODE_LINKS = {"odom_subscribers": 2, "odom_publishers": 1, "static_points_subscribers": 1, "radar_publishers": 1}
 
 
 def _wait_optimized(probe, maps: list, status: list, timeout_s: float) -> dict[str, str]:
@@ -175,7 +180,7 @@ def _start(demo: _Demo, args: argparse.Namespace) -> tuple[Any, Any]:
         shutil.rmtree(out / "maps", ignore_errors=True)
         # it gathers the odometry's static points of each scan (as the offline `load_recording`), not the raw ones
         mapper = start([str(bindir / "map_optimizer_node"), "--ros-args", *params,
-                        "-r", "radar/points:=radar/static_points", "-p", f"spool_dir:={spool}",
+                        "-r", MAP_INPUT_REMAP, "-p", f"spool_dir:={spool}",
                         "-p", f"output_dir:={out / 'maps'}", "-p", "input.qos:=reliable",
                         "-p", f"optimizer.iterations:={args.iterations}",
                         "-p", f"optimizer.max_gaussians:={args.max_gaussians}",
@@ -212,11 +217,6 @@ def _replay(demo: _Demo, probe: Any, odom: Any, mapper: Any) -> None:
     demo.timings["replay + online odometry"] = time.monotonic() - t
     saved = probe.trigger("/super4dr_odometry/save_map")
     print(f"demo: {saved.message}")
-
-
-# the links from odom_node to map_optimizer_node, each end as its node reports it on /diagnostics: /odom (odom_node's
-# publisher with the map optimizer and a probe; the map optimizer's subscription) and the static points
-NODE_LINKS = {"odom_subscribers": 2, "odom_publishers": 1, "static_points_subscribers": 1, "radar_publishers": 1}
 
 
 def _wait_nodes_connected(probe: Any, out: Path, timeout_s: float = 30.0) -> None:

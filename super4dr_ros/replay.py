@@ -79,9 +79,9 @@ def _wait_for_subscribers(node: Any, pubs: dict[str, Any], options: ReplayOption
         return
     deadline = time.monotonic() + options.wait_subscribers_s
     since, last = None, None
+    enough = all if options.every_topic else any
     while time.monotonic() < deadline:
         matched = {t: p.get_subscription_count() for t, p in pubs.items()}
-        enough = all if options.every_topic else any
         ok = (enough(m >= options.min_subscribers for m in matched.values())
               and all(matched[t] >= node.count_subscribers(t) for t in pubs))
         if ok and matched == last:

@@ -22,9 +22,9 @@ def recording(street_recording):
     return street_recording(8.0, 5)
 
 
-def _map_node(tmp_path, recording, *params: str, remap: tuple[str, str] | None = None):
+def _map_node(tmp_path, recording, *params: str, remap: str = ""):
     args = [exe("map_optimizer_node"), "--ros-args", "--params-file", str(recording / "extrinsics.yaml"),
-            *(["-r", f"{remap[0]}:={remap[1]}"] if remap else []),
+            *(["-r", remap] if remap else []),
             "-p", f"spool_dir:={tmp_path / 'spool'}", "-p", f"output_dir:={tmp_path / 'maps'}",
             "-p", "input.qos:=reliable", "-p", "status_period_s:=0.2", "-p", "keyframes.min_distance_m:=1.0"]
     for p in params:
@@ -58,7 +58,7 @@ def test_replay_optimize_and_publish_a_map_better_than_the_radar_map(recording, 
     from super4dr_core.io.bags import BagReader
     from super4dr_core.io.ply import read_points_ply
     from super4dr_core.mapping.spool import KeyframeSpool
-    from super4dr_ros.demo import NODE_LINKS
+    from super4dr_ros.demo import MAP_INPUT_REMAP, NODE_LINKS
 
     odoms = ros_probe.record(Odometry, "/odom")
     maps = ros_probe.record(PointCloud2, f"{NODE}/optimized_map", latched=True)
@@ -72,7 +72,7 @@ def test_replay_optimize_and_publish_a_map_better_than_the_radar_map(recording, 
     try:
         # it gathers odom_node's static points (as make demo and the launch file)
         mapper = _map_node(tmp_path, recording, "optimizer.iterations:=200",
-                           remap=("radar/points", "radar/static_points"))
+                           remap=MAP_INPUT_REMAP)
         assert ros_probe.spin_until(lambda: ros_probe.node.count_publishers("/odom") > 0, 30), "odom_node not up"
         _wait_service(ros_probe, f"{NODE}/optimize")
         linked, seen = ros_probe.wait_diagnostics(NODE_LINKS, 60)
