@@ -35,6 +35,7 @@ def _odometry() -> None:
                  1.0, 1, 0.01, 3)
     _kernels.farthest_points(pts, 8, 0)  # the learned estimator's sampling and neighbour search
     _kernels.knn_brute(pts[None, :8], pts[None], 4)
+    _kernels.dbscan(pts, 3.0, 3)  # its cluster labels
 
 
 def _render() -> None:

@@ -224,8 +224,9 @@ def test_knn_and_fps_kernels_match_their_references():
 
 
 def test_dbscan_labels_equal_scikit_learns(vod_bag):
-    """The network's clustering (scipy pairs + connected components) gives scikit-learn's DBSCAN labels, label
-    for label, on real VoD scans and on random clouds of every density (border points included)."""
+    """The network's clustering (the numba kernel, and its reference from scipy's pairs and connected components)
+    gives scikit-learn's DBSCAN labels, label for label, on real VoD scans and on random clouds of every density
+    (border points included)."""
     from sklearn.cluster import DBSCAN
 
     from super4dr_core.io.bags import BagReader
@@ -238,10 +239,13 @@ def test_dbscan_labels_equal_scikit_learns(vod_bag):
     clusters = 0
     for xyz in clouds:
         for eps, min_samples in ((3.0, 3), (1.0, 5)):
-            ours = dbscan_labels(xyz, eps, min_samples)
-            assert np.array_equal(ours, DBSCAN(eps=eps, min_samples=min_samples).fit_predict(xyz))
+            expected = DBSCAN(eps=eps, min_samples=min_samples).fit_predict(xyz)
+            for backend in ("numba", "scipy"):
+                ours = dbscan_labels(xyz, eps, min_samples, backend)
+                assert np.array_equal(ours, expected), backend
             clusters += ours.max() + 1
-    assert clusters > 1000 and len(dbscan_labels(np.zeros((0, 3)), 3.0, 3)) == 0
+    for backend in ("numba", "scipy"):
+        assert clusters > 1000 and len(dbscan_labels(np.zeros((0, 3)), 3.0, 3, backend)) == 0
 
 
 def test_importing_the_core_does_not_import_torch():

@@ -1,7 +1,8 @@
 """numba kernels of the odometry, compiled on first call and cached on disk (import this module lazily).
 
 Each has a plain numpy/scipy reference elsewhere that the tests compare it with: `grid_query` with
-nn_grid.query_reference (cKDTree), `icp` with geometric.register_points(..., backend="python").
+nn_grid.query_reference (cKDTree), `icp` with geometric.register_points(..., backend="python"), `dbscan` with
+scans.dbscan_labels(..., backend="scipy") (and scikit-learn's DBSCAN).
 """
 
 import numpy as np
@@ -221,3 +222,75 @@ def knn_brute(query, ref, k):
             for p in range(k):
                 out[b, i, p] = best_i[p]
     return out
+
+
+@njit(cache=True, nogil=True)
+def pairs_within(points, eps):
+    """Index pairs (P, 2) of (N, 3) points at most eps apart, each pair once, by a sweep along x."""
+    n = points.shape[0]
+    order = np.argsort(points[:, 0])
+    eps2 = eps * eps
+    found = []
+    for a in range(n):
+        i = order[a]
+        for b in range(a + 1, n):
+            j = order[b]
+            if points[j, 0] - points[i, 0] > eps:
+                break
+            d = ((points[i, 0] - points[j, 0]) ** 2 + (points[i, 1] - points[j, 1]) ** 2
+                 + (points[i, 2] - points[j, 2]) ** 2)
+            if d <= eps2:
+                found.append((i, j))
+    out = np.empty((len(found), 2), np.int64)
+    for p in range(len(found)):
+        out[p, 0], out[p, 1] = found[p]
+    return out
+
+
+@njit(cache=True, nogil=True)
+def dbscan(points, eps, min_samples):
+    """DBSCAN labels (N,) of (N, 3) points, -1 for noise, in scikit-learn's order: neighbours within eps (itself
+    included; `pairs_within`), clusters grown from the lowest unlabelled core point, a border point kept by the
+    first cluster that reaches it. The reference is scans.dbscan_labels(..., backend="scipy")."""
+    n = points.shape[0]
+    labels = np.full(n, -1, np.int64)
+    if n == 0:
+        return labels
+    pairs = pairs_within(points, eps)
+    start = np.zeros(n + 1, np.int64)  # neighbour lists, both ends of each pair
+    for p in range(pairs.shape[0]):
+        start[pairs[p, 0] + 1] += 1
+        start[pairs[p, 1] + 1] += 1
+    for i in range(n):
+        start[i + 1] += start[i]
+    nbr = np.empty(start[n], np.int64)
+    fill = start[:n].copy()
+    for p in range(pairs.shape[0]):
+        i, j = pairs[p, 0], pairs[p, 1]
+        nbr[fill[i]] = j
+        fill[i] += 1
+        nbr[fill[j]] = i
+        fill[j] += 1
+    core = np.empty(n, np.bool_)
+    for i in range(n):
+        core[i] = start[i + 1] - start[i] + 1 >= min_samples
+    stack = np.empty(n, np.int64)
+    cluster = 0
+    for seed in range(n):
+        if not core[seed] or labels[seed] >= 0:
+            continue
+        labels[seed] = cluster
+        top = 1
+        stack[0] = seed
+        while top > 0:
+            top -= 1
+            p = stack[top]
+            for e in range(start[p], start[p + 1]):
+                q = nbr[e]
+                if labels[q] < 0:
+                    labels[q] = cluster
+                    if core[q]:
+                        stack[top] = q
+                        top += 1
+        cluster += 1
+    return labels

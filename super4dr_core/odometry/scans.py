@@ -55,13 +55,18 @@ def farthest_point_sampling(xyz: np.ndarray, n: int, rng: np.random.Generator, b
     return chosen
 
 
-def dbscan_labels(xyz: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
+def dbscan_labels(xyz: np.ndarray, eps: float, min_samples: int, backend: str = "numba") -> np.ndarray:
     """DBSCAN cluster labels (N,), -1 for noise: the same labels as scikit-learn's `DBSCAN(eps,
-    min_samples).fit_predict` (a test holds them equal), from scipy's cKDTree pairs within eps and the connected
-    components of the core points, in a fraction of its time on a few hundred points (its per-call validation
-    cost about 1.5 ms per scan). A core point has at least min_samples points within eps, itself included;
-    clusters are numbered by their lowest core point (sklearn's seed order), and a border point joins the first
-    of them that reaches it."""
+    min_samples).fit_predict` (a test holds them equal), in a fraction of its time on a few hundred points (its
+    per-call validation cost about 1.5 ms per scan). A core point has at least min_samples points within eps,
+    itself included; clusters are numbered by their lowest core point (sklearn's seed order), and a border point
+    joins the first of them that reaches it. backend "numba" (the compiled kernel: a sweep along x and a
+    depth-first growth) or "scipy" (cKDTree pairs within eps and the connected components of the core points,
+    the reference)."""
+    if backend == "numba":
+        from super4dr_core.odometry._kernels import dbscan  # deferred: numba kernels
+
+        return dbscan(np.ascontiguousarray(xyz, dtype=np.float64), float(eps), int(min_samples))
     n = len(xyz)
     labels = np.full(n, -1, np.int64)
     if n == 0:
