@@ -42,7 +42,7 @@ bench: setup
 bench-soak: setup  # 10 minutes of 15 Hz x 5,000-point scans + 10 Hz images into both nodes, geometric then learned (22 min)
 	$(ROSENV) && $(PY) bench/bench_soak.py && $(PY) bench/bench_soak.py --mode learned
 
-bench-ablation: setup  # the loss ablation over three seeds (trains 21 networks, one epoch each: about 100 min)
+bench-ablation: setup  # the loss ablation over three seeds (trains 21 networks, one epoch each: about 110 min)
 	$(ROSENV) && $(PY) bench/bench_loss_ablation.py --data $(DATA) --seeds 0 1 2
 
 bench-loo: setup  # the shipped training recipe, leave-one-out over the VoD bags (5 trainings: about 25 min)
