@@ -244,8 +244,9 @@ def test_dbscan_labels_equal_scikit_learns(vod_bag):
                 ours = dbscan_labels(xyz, eps, min_samples, backend)
                 assert np.array_equal(ours, expected), backend
             clusters += ours.max() + 1
+    assert clusters > 1000
     for backend in ("numba", "scipy"):
-        assert clusters > 1000 and len(dbscan_labels(np.zeros((0, 3)), 3.0, 3, backend)) == 0
+        assert len(dbscan_labels(np.zeros((0, 3)), 3.0, 3, backend)) == 0
 
 
 def test_importing_the_core_does_not_import_torch():

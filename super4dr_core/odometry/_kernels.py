@@ -271,9 +271,7 @@ def dbscan(points, eps, min_samples):
         fill[i] += 1
         nbr[fill[j]] = i
         fill[j] += 1
-    core = np.empty(n, np.bool_)
-    for i in range(n):
-        core[i] = start[i + 1] - start[i] + 1 >= min_samples
+    core = start[1:] - start[:-1] + 1 >= min_samples  # itself included
     stack = np.empty(n, np.int64)
     cluster = 0
     for seed in range(n):
