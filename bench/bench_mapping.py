@@ -21,7 +21,8 @@
                odometry's poses (--registration: planar, as the demo's odom_node; 6dof, the node's default) and from
                the ground truth; maps compared with the reference after the trajectory's rigid alignment, as in
                the demo. Targets: F >= 1.5x the radar map's and >= 0.9x the ground-truth-pose run's, held-out PSNR
-               within 1 dB of it.
+               within 1 dB of it (given both at the held-out views' given poses and with each aligned to its image,
+               the map frozen: `heldout_align`).
 With no selection, --quality and --speed run. Results: out/bench/mapping_*.json.
 """
 
@@ -42,6 +43,7 @@ from super4dr_core.config import from_dict
 from super4dr_core.mapping.config import MapOptimizerConfig
 from super4dr_core.mapping.inputs import load_llff, load_recording
 from super4dr_core.mapping.optimizer import MapOptimizer
+from super4dr_core.mapping.priors import build_priors
 from super4dr_core.mapping.run import evaluate
 
 FERN = Path(__file__).resolve().parents[2] / "shared" / "data" / "llff_fern" / "data" / "nerf_llff_data" / "fern"
@@ -121,10 +123,12 @@ def demo_job(seed: int, poses: str, registration: str, refine_poses: bool = Fals
                                   max_depth_m=inp.eval_depth_m, threshold_m=inp.fscore_threshold_m)
     out = {"fscore_raw": maps["raw"].fscore, "fscore": maps["optimized"].fscore,
            "chamfer_m": maps["optimized"].chamfer_m, "test_psnr_db": m["test_psnr_db"],
+           "test_psnr_aligned_db": m["test_psnr_aligned_db"], "heldout_alignment": m["heldout_alignment"],
            "its_per_s": m["timings"]["its_per_s"], "gaussians": m["gaussians"]}
     print(f"  seed {seed} {poses if poses == 'ground_truth' else registration + ' odometry'}: radar map F "
           f"{out['fscore_raw']:.3f}, optimized F {out['fscore']:.3f} (Chamfer {out['chamfer_m']:.3f} m), PSNR "
-          f"{out['test_psnr_db']:.2f} dB, {out['its_per_s']:.2f} it/s", flush=True)
+          f"{out['test_psnr_db']:.2f} dB at the given poses, {out['test_psnr_aligned_db']:.2f} dB aligned, "
+          f"{out['its_per_s']:.2f} it/s", flush=True)
     return out
 
 
@@ -139,11 +143,13 @@ def odometry_poses(seeds: list[int], registrations: list[str], refine_poses: boo
             o = demo_job(seed, "odometry", reg, refine_poses=refine_poses)
             o.update({"vs_radar_map": o["fscore"] / max(o["fscore_raw"], 1e-9),
                       "vs_ground_truth_poses": o["fscore"] / max(gt["fscore"], 1e-9),
-                      "psnr_gap_db": gt["test_psnr_db"] - o["test_psnr_db"]})
+                      "psnr_gap_db": gt["test_psnr_db"] - o["test_psnr_db"],
+                      "psnr_gap_aligned_db": gt["test_psnr_aligned_db"] - o["test_psnr_aligned_db"]})
             row[reg] = o
             print(f"seed {seed}, {reg} odometry: F x{o['vs_radar_map']:.2f} the radar map's (>= 1.5), "
                   f"x{o['vs_ground_truth_poses']:.2f} the ground-truth-pose run's (>= 0.9), PSNR "
-                  f"{o['psnr_gap_db']:.2f} dB below it (<= 1)", flush=True)
+                  f"{o['psnr_gap_db']:.2f} dB below it at the given poses, {o['psnr_gap_aligned_db']:.2f} dB with "
+                  "the held-out poses aligned (<= 1)", flush=True)
         out[f"seed_{seed}"] = row
     return out
 
@@ -168,13 +174,24 @@ def speed(iterations: int = 60) -> dict:
         opt.run(pts, inp.keyframes[:10])  # warm-up: numba compiles or loads its cache
         its = opt.run(pts, inp.keyframes).timings["its_per_s"]
         its_r = MapOptimizer(from_dict(MapOptimizerConfig, base)).run(pts, inp.keyframes).timings["its_per_s"]
+        # steady state: every view's priors already built (a run visits each view's first time once), the
+        # ground and sky completion (growth at a view's first visit) off, so the map stays at n gaussians
+        steady = {**base, "densify": {**base["densify"], "ground_stop_iter": 0}}
+        train = MapOptimizer(from_dict(MapOptimizerConfig, base)).split(len(inp.keyframes))[0]
+        priors = build_priors(pts, np.array([0.0, 0.0, 1.0]))
+        MapOptimizer(from_dict(MapOptimizerConfig, {**steady, "iterations": len(train)})).run(
+            pts, inp.keyframes, priors=priors)  # one epoch: fills the priors' per-view cache
+        its_s = MapOptimizer(from_dict(MapOptimizerConfig, steady)).run(pts, inp.keyframes, priors=priors
+                                                                         ).timings["its_per_s"]
         peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
         height = width * 3 // 4
         out[f"{n // 1000}k_{width}x{height}"] = {
             "gaussians": n, "width": width, "height": height, "vanilla_its_per_s": its,
-            "radar_its_per_s_with_multiview": its_r, "peak_rss_gb": peak_gb}
+            "radar_its_per_s_with_multiview": its_r, "radar_its_per_s_steady": its_s, "peak_rss_gb": peak_gb}
         print(f"speed: {its:.2f} it/s (3DGS loss), {its_r:.2f} it/s (RadarGrowth losses: + one multi-view render, "
-              f"depth, normals) at {n // 1000}k gaussians {width}x{height}; peak RSS {peak_gb:.2f} GB", flush=True)
+              f"depth, normals; each view's priors and ground completion at its first visit), {its_s:.2f} it/s "
+              f"(the same losses in steady state: priors built, no growth) at {n // 1000}k gaussians "
+              f"{width}x{height}; peak RSS {peak_gb:.2f} GB", flush=True)
     return out
 
 

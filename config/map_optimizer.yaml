@@ -42,6 +42,10 @@ super4dr_map_optimizer:
         lr_translation: 0.001       # scene scale per Adam step
         final_lr_fraction: 1.0      # the rates decay to this fraction by the end of the run (1: constant)
         reg_weight: 0.01            # pull toward the odometry's pose
+      heldout_align:                # held-out views' poses aligned to their images (map frozen) for the *_aligned metrics
+        iterations: 50              # Adam steps per held-out view (0: off; metrics at the given poses are always there)
+        lr_rotation: 0.001
+        lr_translation: 0.001
       priors:
         depth_model: ""             # local Depth Anything V2 folder ("" = radar-geometry fallback)
         sky_model: ""               # local segmentation folder ("" = heuristic)

@@ -286,6 +286,11 @@ def _report(demo: _Demo) -> None:
     print(json.dumps({k: v for k, v in metrics.items() if k != "maps"}, indent=2))
     for name, m in maps.metrics.items():
         print(f"demo: {name}: F-score {m['fscore']:.3f}, Chamfer {m['chamfer_m']:.3f} m, {m['points']} points")
+    jm = maps.job_metrics or {}
+    if "test_psnr_db" in jm:
+        aligned = (f", {jm['test_psnr_aligned_db']:.2f} dB with their poses aligned to their images"
+                   if "test_psnr_aligned_db" in jm else "")
+        print(f"demo: held-out views: PSNR {jm['test_psnr_db']:.2f} dB at their odometry poses{aligned}")
     for name, e in pose_error.items():
         print(f"demo: keyframe poses ({name}) against the ground truth: {e['translation_rmse_m']:.3f} m, "
               f"{e['rotation_mean_deg']:.2f} deg; between keyframes {e['relative_translation_rmse_m']:.3f} m, "

@@ -54,6 +54,8 @@ def test_optimize_cli_writes_the_dense_map_and_improves_the_images(small_recordi
     # held-out PSNR along the run; the last one is the final map's, as the evaluation after the run measures it
     assert [e["iteration"] for e in metrics["evaluations"]] == [60, 120]
     assert metrics["evaluations"][-1]["test_psnr_db"] == pytest.approx(metrics["test_psnr_db"], abs=0.01)
+    # by default the held-out views are scored again with their poses aligned to their images (the map frozen)
+    assert metrics["heldout_alignment"]["iterations"] == 50 and metrics["test_psnr_aligned_db"] > 14.0
     printed = json.loads(capsys.readouterr().out)
     assert printed["gaussians"] == metrics["gaussians"]
 
@@ -78,7 +80,7 @@ def test_ablation_rows_switch_one_module_each(small_input, tmp_path):
     assert MapOptimizerConfig.ablation("baseline") == ModulesConfig(*([False] * 6))
     assert MapOptimizerConfig.ablation("multiview") == ModulesConfig()
     assert MapOptimizerConfig.ablation("nb_pruning") == ModulesConfig(True, True, False, False, False, False)
-    cfg = from_dict(MapOptimizerConfig, {"iterations": 20, "holdout_every": 4})
+    cfg = from_dict(MapOptimizerConfig, {"iterations": 20, "holdout_every": 4, "heldout_align": {"iterations": 0}})
     rows = ablation(small_input, cfg, tmp_path)
     assert [r["row"] for r in rows] == list(ABLATION_STEPS)
     table = format_ablation(rows)

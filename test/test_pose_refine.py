@@ -15,6 +15,7 @@ from super4dr_core.camera import Camera
 from super4dr_core.config import from_dict
 from super4dr_core.mapping.config import MapOptimizerConfig, PoseRefineConfig
 from super4dr_core.mapping.inputs import load_recording
+from super4dr_core.mapping.optimizer import MapOptimizer
 from super4dr_core.mapping.poses import PoseCorrections, pose_errors
 from super4dr_core.mapping.render import render
 from super4dr_core.mapping.run import optimize_and_export
@@ -125,3 +126,35 @@ def test_optimize_cli_refines_poses_on_request(street_recording, tmp_path, capsy
     metrics = json.loads((out / "metrics.json").read_text())
     assert set(metrics["keyframe_pose_error"]) == {"input", "refined"}
     assert (out / "keyframe_poses_refined.tum").exists() and (out / "keyframe_poses_input.tum").exists()
+
+
+def test_heldout_alignment_finds_the_pose_error_of_held_out_views(street_recording, tmp_path):
+    """Held-out views with perturbed poses (0.8 deg, 10 cm) in a map trained on true ones: their test-time pose
+    alignment (the map frozen) brings the poses back toward the truth and their PSNR up; the metrics at the given
+    poses are still reported, and nothing is aligned with the alignment off. Measured: 0.8 -> 0.11 deg, 0.10 -> 0.05 m,
+    17.0 -> 18.6 dB."""
+    inp = load_recording(street_recording(6.0, 3), poses="ground_truth")
+    cfg = from_dict(MapOptimizerConfig, {"iterations": 150, "holdout_every": 4, "seed": 0})
+    test = MapOptimizer(cfg).split(len(inp.keyframes))[1]
+    rng = np.random.default_rng(1)
+    for i in test:
+        kf = inp.keyframes[i]
+        C = np.eye(4)
+        C[:3, :3] = Rotation.from_rotvec(np.radians(0.8) * _unit(rng)).as_matrix()
+        C[:3, 3] = 0.10 * _unit(rng)
+        kf.camera = Camera(kf.camera.K, np.linalg.inv(kf.camera.T_world_camera @ C), kf.camera.width,
+                           kf.camera.height)
+    metrics, _ = optimize_and_export(inp, cfg, tmp_path / "out")
+    err = metrics["heldout_alignment"]["pose_error"]
+    assert err["given"]["rotation_mean_deg"] == pytest.approx(0.8, abs=1e-6)
+    assert err["aligned"]["rotation_mean_deg"] < 0.5 * err["given"]["rotation_mean_deg"], err
+    assert err["aligned"]["translation_rmse_m"] < 0.8 * err["given"]["translation_rmse_m"], err
+    assert metrics["test_psnr_aligned_db"] > metrics["test_psnr_db"] + 0.8, metrics
+    off = from_dict(MapOptimizerConfig, {"iterations": 5, "holdout_every": 4, "heldout_align": {"iterations": 0}})
+    m_off, _ = optimize_and_export(inp, off, tmp_path / "off")
+    assert "test_psnr_db" in m_off and "test_psnr_aligned_db" not in m_off and "heldout_alignment" not in m_off
+
+
+def _unit(rng: np.random.Generator) -> np.ndarray:
+    v = rng.normal(size=3)
+    return v / np.linalg.norm(v)

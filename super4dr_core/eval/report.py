@@ -166,7 +166,11 @@ def write_report(out: Path, *, recording: str, gt: Trajectory, est: Trajectory, 
                    f"{job_metrics.get('test_views')} held out), {job_metrics.get('radar_points')} radar points -> "
                    f"{job_metrics.get('gaussians')} gaussians; priors: {json.dumps(job_metrics.get('priors'))}."), "",
                   (f"Held-out views: PSNR {_fmt(job_metrics.get('test_psnr_db'), 2)} dB, SSIM "
-                   f"{_fmt(job_metrics.get('test_ssim'))}. Each image below: rendered (left) | real (right)."), ""]
+                   f"{_fmt(job_metrics.get('test_ssim'))} at their given poses"
+                   + (f"; {_fmt(job_metrics['test_psnr_aligned_db'], 2)} dB, SSIM "
+                      f"{_fmt(job_metrics.get('test_ssim_aligned'))} with each view's pose aligned to its image "
+                      "(the map frozen)" if "test_psnr_aligned_db" in job_metrics else "")
+                   + ". Each image below: rendered at the given pose (left) | real (right)."), ""]
         lines += [f"![render]({r})" for r in renders]
         lines += ["", f"Outputs (gaussians PLY in the 3DGS layout, dense map PLY, renders): `{job_dir}`", ""]
     lines += ["## Timings", "", "| step | seconds |", "|---|---|"]

@@ -7,8 +7,8 @@ from dataclasses import dataclass, field, fields
 from super4dr_core.config import bounded
 from super4dr_core.errors import ConfigError
 
-__all__ = ["ABLATION_STEPS", "GatherConfig", "LossConfig", "MapOptimizerConfig", "ModulesConfig", "PoseRefineConfig",
-           "PriorsConfig"]
+__all__ = ["ABLATION_STEPS", "GatherConfig", "HeldoutAlignConfig", "LossConfig", "MapOptimizerConfig", "ModulesConfig",
+           "PoseRefineConfig", "PriorsConfig"]
 
 
 @dataclass
@@ -85,6 +85,18 @@ class PoseRefineConfig:
 
 
 @dataclass
+class HeldoutAlignConfig:
+    """Test-time pose alignment of the held-out views (the protocol of BARF and of 3DGS from estimated poses): before
+    the aligned rendering metrics, each held-out view's pose is optimized against its own image with the map frozen,
+    so that an error of the given pose (the odometry's) is not counted as an error of the map. The metrics at the
+    given poses are always reported too."""
+
+    iterations: int = bounded(50, 0)  # Adam steps per held-out view (0: off, metrics at the given poses only)
+    lr_rotation: float = bounded(1e-3, 0.0)  # Adam learning rate of the rotation vector (rad)
+    lr_translation: float = bounded(1e-3, 0.0)  # Adam learning rate of the translation (x scene scale)
+
+
+@dataclass
 class MapOptimizerConfig:
     iterations: int = bounded(1500, 1)  # optimization iterations of a job
     strategy: str = "radar"  # radar (RadarGrowth) or vanilla (Vanilla3DGS)
@@ -109,6 +121,7 @@ class MapOptimizerConfig:
     loss: LossConfig = field(default_factory=LossConfig)
     priors: PriorsConfig = field(default_factory=PriorsConfig)
     poses: PoseRefineConfig = field(default_factory=PoseRefineConfig)
+    heldout_align: HeldoutAlignConfig = field(default_factory=HeldoutAlignConfig)
     densify: dict = field(default_factory=dict)  # overrides of the strategy's dataclass fields
 
     def validate(self) -> None:

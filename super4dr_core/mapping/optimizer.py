@@ -20,7 +20,7 @@ from super4dr_core.mapping import ops
 from super4dr_core.mapping.config import MapOptimizerConfig
 from super4dr_core.mapping.gaussians import Gaussians, Keyframe, init_gaussians
 from super4dr_core.mapping.losses import depth_loss, normal_loss, photometric_loss
-from super4dr_core.mapping.poses import PoseCorrections
+from super4dr_core.mapping.poses import PoseCorrections, align_view
 from super4dr_core.mapping.priors import PriorSet, ViewPriors, build_priors
 from super4dr_core.mapping.strategy import (
     RadarGrowth,
@@ -64,6 +64,7 @@ class OptimizedMap:
     events: dict[str, int] = field(default_factory=dict)  # what the strategy did: cloned, split, pruned, ground...
     evaluations: list[dict[str, float]] = field(default_factory=list)  # held-out PSNR every `eval_every` steps
     viewmats: np.ndarray | None = None  # (K, 4, 4) refined T_camera_world of every keyframe (pose refinement on)
+    scene_scale: float = 1.0  # the length unit of the relative thresholds and of the pose corrections
 
 
 @dataclass(kw_only=True)
@@ -85,6 +86,7 @@ class _Run:
     state: dict
     poses: PoseCorrections | None  # the keyframes' pose corrections (None: off)
     rng: np.random.Generator
+    scale: float  # scene scale
     decay: float  # of the means' learning rate per iteration
     t_start: float
     t_loop: float
@@ -194,7 +196,7 @@ class MapOptimizer:
         return _Run(kfs=kfs, train=train, test=test, targets=[torch.from_numpy(kf.image) for kf in kfs],
                     priors=priors, uses_priors=uses_priors, up=up, gs=gs, opts=opts, background=background,
                     bg_opt=bg_opt,
-                    strategy=strategy, state=state, poses=poses, rng=np.random.default_rng(c.seed),
+                    strategy=strategy, state=state, poses=poses, rng=np.random.default_rng(c.seed), scale=scale,
                     decay=0.01 ** (1.0 / max(c.iterations, 1)), t_start=t_start, t_loop=t_loop, t_last=t_loop)
 
     def _step(self, run: _Run, step: int, progress: Callable[[Progress], None] | None, progress_every: int) -> None:
@@ -280,7 +282,8 @@ class MapOptimizer:
                      "its_per_s": run.step / max(optimize_s, 1e-9)},
             history=run.history, cancelled=run.cancelled, background=run.background.detach().numpy().copy(),
             events=run.events, evaluations=run.evaluations,
-            viewmats=None if run.poses is None else run.poses.refined_viewmats([k.camera for k in run.kfs]))
+            viewmats=None if run.poses is None else run.poses.refined_viewmats([k.camera for k in run.kfs]),
+            scene_scale=run.scale)
 
     def _heldout_psnr(self, gs: Gaussians, kfs: list[Keyframe], test: list[int], background: torch.Tensor,
                       viewmats: np.ndarray | None = None) -> float:
@@ -316,17 +319,40 @@ class MapOptimizer:
             total = lv.detach() if total is None else total + lv.detach()
         return total
 
-    def render_views(self, result: OptimizedMap, keyframes: list[Keyframe], indices: list[int]
-                     ) -> list[tuple[np.ndarray, np.ndarray]]:
-        """(rendered, real) image pairs at the render resolution for keyframes `indices` (at the refined poses,
-        when the run refined them)."""
+    def render_views(self, result: OptimizedMap, keyframes: list[Keyframe], indices: list[int],
+                     viewmats: np.ndarray | None = None) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(rendered, real) image pairs at the render resolution for keyframes `indices`, at `viewmats` (one
+        T_camera_world per index) when given, else at the refined poses when the run refined them, else at the
+        keyframes' own."""
         pairs = []
         with torch.no_grad():
-            for i in indices:
+            for j, i in enumerate(indices):
                 kf = keyframes[i].resized(self.config.width)
                 bg = None if result.background is None else torch.from_numpy(result.background)
-                vm = None if result.viewmats is None else torch.from_numpy(result.viewmats[i]).float()
-                out = result.gaussians.render(kf.camera, backend=self.config.backend, background=bg, viewmat=vm,
-                                              geometry=False)
+                vm = viewmats[j] if viewmats is not None else self.viewmat(result, keyframes, i)
+                out = result.gaussians.render(kf.camera, backend=self.config.backend, background=bg,
+                                              viewmat=torch.from_numpy(vm).float(), geometry=False)
                 pairs.append((out.rgb.clamp(0, 1).numpy(), kf.image))
         return pairs
+
+    @staticmethod
+    def viewmat(result: OptimizedMap, keyframes: list[Keyframe], i: int) -> np.ndarray:
+        """Keyframe i's T_camera_world as the run left it (refined, when it refined the poses)."""
+        return result.viewmats[i] if result.viewmats is not None else keyframes[i].camera.viewmat
+
+    def align_views(self, result: OptimizedMap, keyframes: list[Keyframe], indices: list[int]) -> np.ndarray:
+        """(len(indices), 4, 4) T_camera_world of keyframes `indices` aligned to their images with the map frozen
+        (`config.heldout_align`; see `poses.align_view`), each from its pose as the run left it."""
+        c = self.config
+        gs = result.gaussians
+        bg = None if result.background is None else torch.from_numpy(result.background)
+        frozen = {"means": gs.means.detach(), "quats": gs.params["quats"].detach(), "scales": gs.scales().detach(),
+                  "opacities": gs.opacities().detach()}
+        out = []
+        for i in indices:
+            kf = keyframes[i].resized(c.width)
+            frozen["colors"] = gs.colors(kf.camera.position).detach()
+            out.append(align_view(frozen, kf.camera, kf.image, self.viewmat(result, keyframes, i),
+                                  result.scene_scale, c.heldout_align, backend=c.backend, background=bg,
+                                  ssim_lambda=c.loss.ssim_lambda, gamma=c.loss.gamma))
+        return np.stack(out) if out else np.zeros((0, 4, 4))

@@ -19,9 +19,11 @@ from scipy.spatial.transform import Rotation
 
 from super4dr_core.camera import Camera
 from super4dr_core.geometry import invert, se3_exp
-from super4dr_core.mapping.config import PoseRefineConfig
+from super4dr_core.mapping.config import HeldoutAlignConfig, PoseRefineConfig
+from super4dr_core.mapping.losses import photometric_loss
+from super4dr_core.mapping.render import render
 
-__all__ = ["PoseCorrections", "pose_errors"]
+__all__ = ["PoseCorrections", "align_view", "pose_errors"]
 
 
 def _skew(v: torch.Tensor) -> torch.Tensor:
@@ -87,6 +89,25 @@ class PoseCorrections:
         """(n, 4, 4) refined T_camera_world of every keyframe (held-out ones from their neighbours' corrections)."""
         return np.stack([invert(se3_exp(np.concatenate([self.scale * d[3:], d[:3]]))) @ cam.viewmat
                          for cam, d in zip(cameras, self.deltas(), strict=True)])
+
+
+def align_view(frozen: dict[str, torch.Tensor], camera: Camera, image: np.ndarray, viewmat: np.ndarray,
+               scene_scale: float, config: HeldoutAlignConfig, *, backend: str = "numba",
+               background: torch.Tensor | None = None, ssim_lambda: float = 0.1, gamma: float = 1.0) -> np.ndarray:
+    """The T_camera_world (4, 4) that best renders `image` from the frozen gaussians (`frozen`: detached means,
+    quats, scales, opacities, colors), found from `viewmat` by `config.iterations` Adam steps on the training's
+    photometric loss (Eq. 32) over one pose correction (as `PoseCorrections`, without the pull toward the start)."""
+    start = Camera(camera.K, np.asarray(viewmat, np.float64), camera.width, camera.height)
+    corr = PoseCorrections(1, [0], scene_scale, PoseRefineConfig(
+        enabled=True, start_iter=0, lr_rotation=config.lr_rotation, lr_translation=config.lr_translation,
+        reg_weight=0.0))
+    target = torch.from_numpy(np.ascontiguousarray(image, np.float32))
+    for _ in range(config.iterations):
+        out = render(frozen["means"], frozen["quats"], frozen["scales"], frozen["opacities"], frozen["colors"], start,
+                     backend=backend, background=background, viewmat=corr.viewmat(0, start), geometry=False)
+        photometric_loss(out.rgb, target, ssim_lambda=ssim_lambda, gamma=gamma).backward()
+        corr.step()
+    return corr.refined_viewmats([start])[0]
 
 
 def pose_errors(T_world_camera: np.ndarray, reference: np.ndarray) -> dict[str, float]:

@@ -51,6 +51,8 @@ def evaluate(result: OptimizedMap, inp: MappingInput, optimizer: MapOptimizer) -
         pairs = optimizer.render_views(result, inp.keyframes, result.test_indices)
         out["test_psnr_db"] = float(np.mean([psnr(a, b) for a, b in pairs]))
         out["test_ssim"] = float(np.mean([ssim(a, b) for a, b in pairs]))
+        if optimizer.config.heldout_align.iterations > 0:
+            out.update(_aligned_metrics(result, inp, optimizer))
     if result.evaluations:
         out["evaluations"] = result.evaluations
     if inp.reference_poses is not None and len(inp.reference_poses) == len(inp.keyframes):
@@ -59,6 +61,27 @@ def evaluate(result: OptimizedMap, inp: MappingInput, optimizer: MapOptimizer) -
     train = optimizer.render_views(result, inp.keyframes, result.train_indices[:: max(1, len(result.train_indices)
                                                                                         // 10)])
     out["train_psnr_db"] = float(np.mean([psnr(a, b) for a, b in train]))
+    return out
+
+
+def _aligned_metrics(result: OptimizedMap, inp: MappingInput, optimizer: MapOptimizer) -> dict[str, Any]:
+    """The held-out views' PSNR / SSIM after their test-time pose alignment (`config.heldout_align`), the
+    corrections it made and, with a ground truth, the held-out poses' error before and after it (in the frame the
+    keyframes are posed in, as `keyframe_pose_error`: with odometry poses the absolute error is unaligned)."""
+    test = result.test_indices
+    aligned = optimizer.align_views(result, inp.keyframes, test)
+    pairs = optimizer.render_views(result, inp.keyframes, test, viewmats=aligned)
+    given = np.stack([np.linalg.inv(optimizer.viewmat(result, inp.keyframes, i)) for i in test])
+    moved = pose_errors(np.linalg.inv(aligned), given)
+    out: dict[str, Any] = {"test_psnr_aligned_db": float(np.mean([psnr(a, b) for a, b in pairs])),
+                           "test_ssim_aligned": float(np.mean([ssim(a, b) for a, b in pairs])),
+                           "heldout_alignment": {"iterations": optimizer.config.heldout_align.iterations,
+                                                 "translation_rmse_m": moved["translation_rmse_m"],
+                                                 "rotation_mean_deg": moved["rotation_mean_deg"]}}
+    if inp.reference_poses is not None and len(inp.reference_poses) == len(inp.keyframes):
+        ref = inp.reference_poses[test]
+        out["heldout_alignment"]["pose_error"] = {"given": pose_errors(given, ref),
+                                                  "aligned": pose_errors(np.linalg.inv(aligned), ref)}
     return out
 
 
