@@ -133,6 +133,9 @@ def test_map_job_on_a_spool_reports_progress_and_cancels(small_input, tmp_path):
     st = slow.status()
     assert st.state == "cancelled" and 10 <= st.iteration < 100_000, st
     assert (tmp_path / "job1" / "dense_map.ply").exists()  # what it had is exported
+    # scored at the held-out view's given pose; its pose alignment is for finished jobs only (a cancel is prompt)
+    assert "test_psnr_db" in slow.metrics and "heldout_alignment" not in slow.metrics
+    assert "test_psnr_aligned_db" in job.metrics
 
 
 def test_map_job_without_keyframes_fails_with_a_reason(tmp_path):

@@ -89,7 +89,7 @@ class HeldoutAlignConfig:
     """Test-time pose alignment of the held-out views (the protocol of BARF and of 3DGS from estimated poses): before
     the aligned rendering metrics, each held-out view's pose is optimized against its own image with the map frozen,
     so that an error of the given pose (the odometry's) is not counted as an error of the map. The metrics at the
-    given poses are always reported too."""
+    given poses are always reported too; a cancelled job skips the alignment."""
 
     iterations: int = bounded(50, 0)  # Adam steps per held-out view (0: off, metrics at the given poses only)
     lr_rotation: float = bounded(1e-3, 0.0)  # Adam learning rate of the rotation vector (rad)

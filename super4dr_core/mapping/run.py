@@ -51,7 +51,7 @@ def evaluate(result: OptimizedMap, inp: MappingInput, optimizer: MapOptimizer) -
         pairs = optimizer.render_views(result, inp.keyframes, result.test_indices)
         out["test_psnr_db"] = float(np.mean([psnr(a, b) for a, b in pairs]))
         out["test_ssim"] = float(np.mean([ssim(a, b) for a, b in pairs]))
-        if optimizer.config.heldout_align.iterations > 0:
+        if optimizer.config.heldout_align.iterations > 0 and not result.cancelled:  # a cancel returns promptly
             out.update(_aligned_metrics(result, inp, optimizer))
     if result.evaluations:
         out["evaluations"] = result.evaluations
