@@ -325,15 +325,19 @@ class MapOptimizer:
         T_camera_world per index) when given, else at the refined poses when the run refined them, else at the
         keyframes' own."""
         pairs = []
+        bg = self._background(result)
         with torch.no_grad():
             for j, i in enumerate(indices):
                 kf = keyframes[i].resized(self.config.width)
-                bg = None if result.background is None else torch.from_numpy(result.background)
                 vm = viewmats[j] if viewmats is not None else self.viewmat(result, keyframes, i)
                 out = result.gaussians.render(kf.camera, backend=self.config.backend, background=bg,
                                               viewmat=torch.from_numpy(vm).float(), geometry=False)
                 pairs.append((out.rgb.clamp(0, 1).numpy(), kf.image))
         return pairs
+
+    @staticmethod
+    def _background(result: OptimizedMap) -> torch.Tensor | None:
+        return None if result.background is None else torch.from_numpy(result.background)
 
     @staticmethod
     def viewmat(result: OptimizedMap, keyframes: list[Keyframe], i: int) -> np.ndarray:
@@ -345,7 +349,7 @@ class MapOptimizer:
         (`config.heldout_align`; see `poses.align_view`), each from its pose as the run left it."""
         c = self.config
         gs = result.gaussians
-        bg = None if result.background is None else torch.from_numpy(result.background)
+        bg = self._background(result)
         frozen = {"means": gs.means.detach(), "quats": gs.params["quats"].detach(), "scales": gs.scales().detach(),
                   "opacities": gs.opacities().detach()}
         out = []

@@ -48,9 +48,8 @@ def evaluate(result: OptimizedMap, inp: MappingInput, optimizer: MapOptimizer) -
                                       threshold_m=inp.fscore_threshold_m)
         out.update({k: v.as_dict() for k, v in maps.items()})
     if result.test_indices:
-        pairs = optimizer.render_views(result, inp.keyframes, result.test_indices)
-        out["test_psnr_db"] = float(np.mean([psnr(a, b) for a, b in pairs]))
-        out["test_ssim"] = float(np.mean([ssim(a, b) for a, b in pairs]))
+        out["test_psnr_db"], out["test_ssim"] = _scores(optimizer.render_views(result, inp.keyframes,
+                                                                               result.test_indices))
         if optimizer.config.heldout_align.iterations > 0 and not result.cancelled:  # a cancel returns promptly
             out.update(_aligned_metrics(result, inp, optimizer))
     if result.evaluations:
@@ -70,19 +69,24 @@ def _aligned_metrics(result: OptimizedMap, inp: MappingInput, optimizer: MapOpti
     keyframes are posed in, as `keyframe_pose_error`: with odometry poses the absolute error is unaligned)."""
     test = result.test_indices
     aligned = optimizer.align_views(result, inp.keyframes, test)
-    pairs = optimizer.render_views(result, inp.keyframes, test, viewmats=aligned)
+    psnr_db, ssim_v = _scores(optimizer.render_views(result, inp.keyframes, test, viewmats=aligned))
     given = np.stack([np.linalg.inv(optimizer.viewmat(result, inp.keyframes, i)) for i in test])
-    moved = pose_errors(np.linalg.inv(aligned), given)
-    out: dict[str, Any] = {"test_psnr_aligned_db": float(np.mean([psnr(a, b) for a, b in pairs])),
-                           "test_ssim_aligned": float(np.mean([ssim(a, b) for a, b in pairs])),
+    aligned_wc = np.linalg.inv(aligned)  # T_world_camera, as `given`
+    moved = pose_errors(aligned_wc, given)
+    out: dict[str, Any] = {"test_psnr_aligned_db": psnr_db, "test_ssim_aligned": ssim_v,
                            "heldout_alignment": {"iterations": optimizer.config.heldout_align.iterations,
                                                  "translation_rmse_m": moved["translation_rmse_m"],
                                                  "rotation_mean_deg": moved["rotation_mean_deg"]}}
     if inp.reference_poses is not None and len(inp.reference_poses) == len(inp.keyframes):
         ref = inp.reference_poses[test]
         out["heldout_alignment"]["pose_error"] = {"given": pose_errors(given, ref),
-                                                  "aligned": pose_errors(np.linalg.inv(aligned), ref)}
+                                                  "aligned": pose_errors(aligned_wc, ref)}
     return out
+
+
+def _scores(pairs: list[tuple[np.ndarray, np.ndarray]]) -> tuple[float, float]:
+    """Mean PSNR (dB) and SSIM of (rendered, real) image pairs."""
+    return float(np.mean([psnr(a, b) for a, b in pairs])), float(np.mean([ssim(a, b) for a, b in pairs]))
 
 
 def keyframe_poses(result: OptimizedMap, keyframes: list) -> dict[str, np.ndarray]:
