@@ -17,10 +17,10 @@
                Held-out PSNR every --eval-every iterations: the gap is given to the long run's end and to its best
                point.
 --odometry-poses  issue 22's targets: the demo's job (the node's keyframe spacing, 60 keyframes, 500 iterations,
-               120k gaussians, 160x120, RadarGrowth) on the demo recording and a second seed (--seeds), from the
-               odometry's poses (--registration: planar, as the demo's odom_node; 6dof, the node's default) and from
-               the ground truth; maps compared with the reference after the trajectory's rigid alignment, as in
-               the demo. Targets: F >= 1.5x the radar map's and >= 0.9x the ground-truth-pose run's, held-out PSNR
+               120k gaussians, RadarGrowth at the node's 320x240 with its coarse-to-fine schedule) on the demo
+               recording and a second seed (--seeds), from the odometry's poses (--registration: planar, as the
+               demo's odom_node; 6dof, the node's default) and from the ground truth; maps compared with the
+               reference after the trajectory's rigid alignment, as in the demo. Targets: F >= 1.5x the radar map's and >= 0.9x the ground-truth-pose run's, held-out PSNR
                within 1 dB of it (given both at the held-out views' given poses and with each aligned to its image,
                the map frozen: `heldout_align`).
 With no selection, --quality and --speed run. Results: out/bench/mapping_*.json.
@@ -57,8 +57,13 @@ def street_input():
     return load_recording(rec, poses="ground_truth", every=3)
 
 
+# --quality, --convergence, --ablation and --ceiling render at 160 px (their recorded results, docs/mapping.md); the
+# node's default (--odometry-poses, the demo's job) is 320 with the coarse-to-fine schedule
+FIXED_WIDTH = {"width": 160}
+
+
 def run(inp, overrides: dict) -> dict:
-    cfg = from_dict(MapOptimizerConfig, overrides)
+    cfg = from_dict(MapOptimizerConfig, {**FIXED_WIDTH, **overrides})
     opt = MapOptimizer(cfg)
     res = opt.run(inp.points, inp.keyframes)
     m = evaluate(res, inp, opt)
@@ -112,7 +117,7 @@ def demo_job(seed: int, poses: str, registration: str, refine_poses: bool = Fals
     rec, _ = cached_recording("out/demo/cache", from_dict(SimConfig, {"seed": seed}), progress=True)
     config = recording_config(rec, planar=registration == "planar")
     inp = load_recording(rec, poses=poses, config=config, keyframes=GatherConfig(), max_keyframes=60)
-    cfg = from_dict(MapOptimizerConfig, {"iterations": 500, "max_gaussians": 120_000, "width": 160,
+    cfg = from_dict(MapOptimizerConfig, {"iterations": 500, "max_gaussians": 120_000,
                                          "poses": {"enabled": refine_poses}})
     opt = MapOptimizer(cfg)
     res = opt.run(inp.points, inp.keyframes)
@@ -169,7 +174,9 @@ def speed(iterations: int = 60) -> dict:
     out = {}
     for n, width in ((50_000, 160), (100_000, 320)):
         pts = fifty_k(inp, n)
-        base = {"iterations": iterations, "width": width, "densify": {"refine_start_iter": 10**9}}
+        # at `width` throughout (no coarse-to-fine schedule): the speed of one resolution
+        base = {"iterations": iterations, "width": width, "coarse_to_fine": {"fraction": 0.0},
+                "densify": {"refine_start_iter": 10**9}}
         opt = MapOptimizer(from_dict(MapOptimizerConfig, {**base, "strategy": "vanilla"}))
         opt.run(pts, inp.keyframes[:10])  # warm-up: numba compiles or loads its cache
         its = opt.run(pts, inp.keyframes).timings["its_per_s"]
@@ -248,7 +255,7 @@ def module_ablation(iterations: int, out: Path, scene: str = "street") -> list:
     load, extra = SCENES[scene]
     inp = load()
     name = "mapping_ablation" if scene == "street" else f"mapping_ablation_{scene}"
-    rows = ablation(inp, from_dict(MapOptimizerConfig, {"iterations": iterations, **extra}), out / name)
+    rows = ablation(inp, from_dict(MapOptimizerConfig, {**FIXED_WIDTH, "iterations": iterations, **extra}), out / name)
     table = format_ablation(rows)
     (out / f"{name}.md").write_text(f"# Module ablation, {scene}, {iterations} iterations\n\n{table}\n")
     print(table, flush=True)

@@ -26,7 +26,10 @@ super4dr_map_optimizer:
       iterations: 1500
       strategy: radar               # radar (the paper's modules) or vanilla (3DGS)
       backend: numba                # numba (CPU), torch (reference), gsplat (CUDA, when installed)
-      width: 160                    # render width; images are downscaled to it
+      width: 320                    # render width; images are downscaled to it
+      coarse_to_fine:               # the first iterations at a coarser width (cheaper; the map's layout needs no detail)
+        width: 160                  # 0, or not below the render width: off
+        fraction: 0.5               # of the iterations
       max_gaussians: 300000
       modules:
         ground_completion: true
@@ -46,6 +49,8 @@ super4dr_map_optimizer:
         iterations: 50              # Adam steps per held-out view (0: off; metrics at the given poses are always there)
         lr_rotation: 0.001
         lr_translation: 0.001
+        width: 160                  # coarse to fine: the first steps at this width (0: the render width throughout),
+        fine_iterations: 10         # the last ones at the render width
       priors:
         depth_model: ""             # local Depth Anything V2 folder ("" = radar-geometry fallback)
         sky_model: ""               # local segmentation folder ("" = heuristic)

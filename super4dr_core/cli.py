@@ -271,7 +271,8 @@ def build_parser() -> tuple[argparse.ArgumentParser, argparse._SubParsersAction]
     op.add_argument("--iterations", type=int, default=None)
     op.add_argument("--backend", choices=["numba", "torch", "gsplat"], default=None)
     op.add_argument("--strategy", choices=["radar", "vanilla"], default=None)
-    op.add_argument("--width", type=int, default=None, help="render width in pixels (images are downscaled)")
+    op.add_argument("--width", type=int, default=None,
+                    help="render width in pixels (default 320; larger images are downscaled)")
     op.add_argument("--poses", choices=["odometry", "ground_truth"], default="odometry",
                     help="camera poses from the radar odometry (default) or the recording's ground truth")
     op.add_argument("--every", type=int, default=1, help="use every n-th image as a keyframe")

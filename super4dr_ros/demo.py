@@ -109,6 +109,8 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--iterations", type=int, default=500, help="map optimization iterations")
     ap.add_argument("--max-keyframes", type=int, default=60, help="keyframes given to the optimization")
     ap.add_argument("--max-gaussians", type=int, default=120_000)
+    ap.add_argument("--width", type=int, default=None,
+                    help="render width of the map optimization (default: the node's, 320)")
     ap.add_argument("--no-mapping", action="store_true", help="odometry only")
     ap.add_argument("--planar", action=argparse.BooleanOptionalAction, default=None,
                     help="odom_node's planar registration (yaw, x, y steps: a ground vehicle on level ground); "
@@ -184,7 +186,9 @@ def _start(demo: _Demo, args: argparse.Namespace) -> tuple[Any, Any]:
                         "-p", f"output_dir:={out / 'maps'}", "-p", "input.qos:=reliable",
                         "-p", f"optimizer.iterations:={args.iterations}",
                         "-p", f"optimizer.max_gaussians:={args.max_gaussians}",
-                        "-p", f"max_keyframes:={args.max_keyframes}"], out / "map_optimizer_node.log")
+                        "-p", f"max_keyframes:={args.max_keyframes}",
+                        *(["-p", f"optimizer.width:={args.width}"] if args.width else [])],
+                   out / "map_optimizer_node.log")
     return odom, mapper
 
 

@@ -14,6 +14,7 @@ from super4dr_core.config import from_dict
 from super4dr_core.mapping.config import ABLATION_STEPS, MapOptimizerConfig, ModulesConfig
 from super4dr_core.mapping.inputs import load_recording
 from super4dr_core.mapping.optimizer import MapOptimizer
+from super4dr_core.mapping.priors import build_priors
 from super4dr_core.mapping.run import ablation, format_ablation
 
 
@@ -66,6 +67,30 @@ def test_optimizer_loss_goes_down_and_vanilla_changes_nothing_radar(small_input)
     first, last = res.history[0], res.history[-1]
     assert last["loss"] < first["loss"] and last["psnr"] > first["psnr"] + 1.0
     assert not res.sky.any() and "ground" not in res.events and res.priors["depth"] == "off"
+
+
+def test_coarse_to_fine_renders_the_first_iterations_coarser(small_input, monkeypatch):
+    """The resolution schedule: the first half of the iterations renders (and takes its priors) at the coarse
+    width, the rest and the held-out scores at the render width, and the map is as good as one trained at the
+    render width throughout."""
+    from super4dr_core.mapping.gaussians import Gaussians
+
+    widths: list[int] = []
+    render = Gaussians.render
+    monkeypatch.setattr(Gaussians, "render", lambda self, camera, **kw: widths.append(camera.width)
+                        or render(self, camera, **kw))
+    base = {"iterations": 60, "width": 160, "holdout_every": 4, "eval_every": 60, "modules": {"multiview": False}}
+    priors = build_priors(small_input.points, np.array([0.0, 0.0, 1.0]))
+    res = MapOptimizer(from_dict(MapOptimizerConfig, {**base, "coarse_to_fine": {"width": 80, "fraction": 0.5}})
+                       ).run(small_input.points, small_input.keyframes, priors=priors)
+    assert widths[:30] == [80] * 30 and widths[30:] == [160] * (len(widths) - 30)
+    assert {w for _, w in priors.built()} == {80, 160}
+    widths.clear()
+    full = MapOptimizer(from_dict(MapOptimizerConfig, {**base, "coarse_to_fine": {"fraction": 0.0}})
+                        ).run(small_input.points, small_input.keyframes)
+    assert set(widths) == {160}
+    # measured: 13.76 dB (schedule) vs 13.98 dB after 60 iterations
+    assert res.evaluations[-1]["test_psnr_db"] > full.evaluations[-1]["test_psnr_db"] - 0.6
 
 
 def test_cancel_returns_what_it_has(small_input):

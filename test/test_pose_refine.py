@@ -131,10 +131,12 @@ def test_optimize_cli_refines_poses_on_request(street_recording, tmp_path, capsy
 def test_heldout_alignment_finds_the_pose_error_of_held_out_views(street_recording, tmp_path):
     """Held-out views with perturbed poses (0.8 deg, 10 cm) in a map trained on true ones: their test-time pose
     alignment (the map frozen) brings the poses back toward the truth and their PSNR up; the metrics at the given
-    poses are still reported, and nothing is aligned with the alignment off. Measured: 0.8 -> 0.11 deg, 0.10 -> 0.05 m,
-    17.0 -> 18.6 dB."""
+    poses are still reported, and nothing is aligned with the alignment off. Measured (40 steps at 80 px, 10 at the
+    render width, 160): 0.8 -> 0.23 deg, 0.10 -> 0.054 m, 17.0 -> 18.5 dB (all 50 at 160: 0.11 deg, 0.05 m, 18.6)."""
     inp = load_recording(street_recording(6.0, 3), poses="ground_truth")
-    cfg = from_dict(MapOptimizerConfig, {"iterations": 150, "holdout_every": 4, "seed": 0})
+    # aligned at half the render width (as the node's default: 320 px renders, 160 px alignment)
+    cfg = from_dict(MapOptimizerConfig, {"iterations": 150, "holdout_every": 4, "seed": 0, "width": 160,
+                                         "heldout_align": {"width": 80}})
     test = MapOptimizer(cfg).split(len(inp.keyframes))[1]
     rng = np.random.default_rng(1)
     for i in test:

@@ -7,8 +7,8 @@ from dataclasses import dataclass, field, fields
 from super4dr_core.config import bounded
 from super4dr_core.errors import ConfigError
 
-__all__ = ["ABLATION_STEPS", "GatherConfig", "HeldoutAlignConfig", "LossConfig", "MapOptimizerConfig", "ModulesConfig",
-           "PoseRefineConfig", "PriorsConfig"]
+__all__ = ["ABLATION_STEPS", "CoarseToFineConfig", "GatherConfig", "HeldoutAlignConfig", "LossConfig",
+           "MapOptimizerConfig", "ModulesConfig", "PoseRefineConfig", "PriorsConfig"]
 
 
 @dataclass
@@ -94,6 +94,21 @@ class HeldoutAlignConfig:
     iterations: int = bounded(50, 0)  # Adam steps per held-out view (0: off, metrics at the given poses only)
     lr_rotation: float = bounded(1e-3, 0.0)  # Adam learning rate of the rotation vector (rad)
     lr_translation: float = bounded(1e-3, 0.0)  # Adam learning rate of the translation (x scene scale)
+    # coarse to fine: the first steps render at `width` (0, or not below the render width: the render width
+    # throughout; a render costs (width / render width)^2), the last `fine_iterations` at the render width
+    width: int = bounded(160, 0)
+    fine_iterations: int = bounded(10, 0)
+
+
+@dataclass
+class CoarseToFineConfig:
+    """A resolution schedule (as DashGaussian's and the progressive-resolution variants of 3DGS): the first `fraction`
+    of the iterations renders and compares the images downscaled to `width`, the rest at the render width. The
+    early iterations place and colour the gaussians, which needs no fine detail, at (width / render width)^2 of
+    the cost; the view priors are built at each resolution."""
+
+    width: int = bounded(160, 0)  # the early iterations' width (0, or not below the render width: off)
+    fraction: float = bounded(0.5, 0.0, 1.0)  # of the iterations at that width (0: off)
 
 
 @dataclass
@@ -101,7 +116,7 @@ class MapOptimizerConfig:
     iterations: int = bounded(1500, 1)  # optimization iterations of a job
     strategy: str = "radar"  # radar (RadarGrowth) or vanilla (Vanilla3DGS)
     backend: str = "numba"  # numba, torch, gsplat
-    width: int = bounded(160, 16)  # render width (images are downscaled to it)
+    width: int = bounded(320, 16)  # render width (images are downscaled to it)
     sh_degree: int = bounded(0, 0, 3)  # spherical-harmonics degree of the colours
     seed: int = 0  # random seed of the optimizer
     holdout_every: int = 8  # every n-th keyframe is held out for rendering metrics (0: none)
@@ -122,6 +137,7 @@ class MapOptimizerConfig:
     priors: PriorsConfig = field(default_factory=PriorsConfig)
     poses: PoseRefineConfig = field(default_factory=PoseRefineConfig)
     heldout_align: HeldoutAlignConfig = field(default_factory=HeldoutAlignConfig)
+    coarse_to_fine: CoarseToFineConfig = field(default_factory=CoarseToFineConfig)
     densify: dict = field(default_factory=dict)  # overrides of the strategy's dataclass fields
 
     def validate(self) -> None:

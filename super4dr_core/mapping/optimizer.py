@@ -20,7 +20,7 @@ from super4dr_core.mapping import ops
 from super4dr_core.mapping.config import MapOptimizerConfig
 from super4dr_core.mapping.gaussians import Gaussians, Keyframe, init_gaussians
 from super4dr_core.mapping.losses import depth_loss, normal_loss, photometric_loss
-from super4dr_core.mapping.poses import PoseCorrections, align_view
+from super4dr_core.mapping.poses import PoseCorrections, align_view, view_loss
 from super4dr_core.mapping.priors import PriorSet, ViewPriors, build_priors
 from super4dr_core.mapping.strategy import (
     RadarGrowth,
@@ -75,6 +75,9 @@ class _Run:
     train: list[int]
     test: list[int]
     targets: list[torch.Tensor]
+    coarse_kfs: list[Keyframe]  # resized to the coarse-to-fine schedule's width (the same as kfs when it is off)
+    coarse_targets: list[torch.Tensor]
+    coarse_until: int  # the last iteration at the coarse width (0: none)
     priors: PriorSet
     uses_priors: bool  # whether any module asks them
     up: np.ndarray
@@ -138,6 +141,13 @@ class MapOptimizer:
         kwargs.update(c.densify)
         return make_strategy(c.strategy, **kwargs)
 
+    def coarse_until(self) -> int:
+        """The last iteration of the coarse-to-fine schedule's coarse width (0: the schedule is off)."""
+        c = self.config.coarse_to_fine
+        if not 0 < c.width < self.config.width:
+            return 0
+        return int(round(c.fraction * self.config.iterations))
+
     def split(self, n: int) -> tuple[list[int], list[int]]:
         h = self.config.holdout_every
         test = [i for i in range(n) if h and i % h == h - 1]
@@ -168,6 +178,10 @@ class MapOptimizer:
         torch.manual_seed(c.seed)
         t_start = time.perf_counter()
         kfs = [kf.resized(c.width) for kf in keyframes]
+        targets = [torch.from_numpy(kf.image) for kf in kfs]
+        coarse_until = self.coarse_until()
+        coarse_kfs = [kf.resized(c.coarse_to_fine.width) for kf in kfs] if coarse_until else kfs
+        coarse_targets = [torch.from_numpy(kf.image) for kf in coarse_kfs] if coarse_until else targets
         train, test = self.split(len(kfs))
         if not train:
             raise Super4DRError("no training keyframes left after the hold-out")
@@ -193,7 +207,8 @@ class MapOptimizer:
         state = strategy.initialize_state(len(gs), scale)
         poses = PoseCorrections(len(kfs), train, scale, c.poses, c.iterations) if c.poses.enabled else None
         t_loop = time.perf_counter()
-        return _Run(kfs=kfs, train=train, test=test, targets=[torch.from_numpy(kf.image) for kf in kfs],
+        return _Run(kfs=kfs, train=train, test=test, targets=targets, coarse_kfs=coarse_kfs,
+                    coarse_targets=coarse_targets, coarse_until=coarse_until,
                     priors=priors, uses_priors=uses_priors, up=up, gs=gs, opts=opts, background=background,
                     bg_opt=bg_opt,
                     strategy=strategy, state=state, poses=poses, rng=np.random.default_rng(c.seed), scale=scale,
@@ -209,17 +224,18 @@ class MapOptimizer:
             run.order = list(run.rng.permutation(len(run.train)))
         slot = run.order.pop()
         i = run.train[slot]
-        kf = run.kfs[i]
+        kfs, targets = (run.coarse_kfs, run.coarse_targets) if step <= run.coarse_until else (run.kfs, run.targets)
+        kf = kfs[i]
         sh_deg = min(c.sh_degree, step // 500)
         refine = run.poses is not None and run.poses.active(step)
         viewmat = run.poses.viewmat(i, kf.camera) if refine else None
         out = gs.render(kf.camera, backend=c.backend, sh_degree=sh_deg, background=run.background, viewmat=viewmat,
                         geometry=m.depth_normal_loss)
-        loss = photometric_loss(out.rgb, run.targets[i], ssim_lambda=c.loss.ssim_lambda, gamma=c.loss.gamma)
+        loss = photometric_loss(out.rgb, targets[i], ssim_lambda=c.loss.ssim_lambda, gamma=c.loss.gamma)
         if refine:
             loss = loss + run.poses.regularization([i])
         # the sky's parallax test looks at the training views around this one (never at a held-out view)
-        near = [run.kfs[run.train[s]] for s in (slot - 2, slot - 1, slot + 1, slot + 2) if 0 <= s < len(run.train)]
+        near = [kfs[run.train[s]] for s in (slot - 2, slot - 1, slot + 1, slot + 2) if 0 <= s < len(run.train)]
         view = run.priors.get(i, kf, near) if run.uses_priors else ViewPriors()
         if m.depth_normal_loss:
             not_sky = None if view.sky is None else torch.from_numpy(~view.sky)
@@ -232,7 +248,7 @@ class MapOptimizer:
         run.strategy.step_pre_backward(out)
         loss.backward()
         if m.multiview:
-            loss_mv = self._multiview(gs, run.kfs, run.targets, run.train, slot, run.rng, sh_deg, run.background,
+            loss_mv = self._multiview(gs, kfs, targets, run.train, slot, run.rng, sh_deg, run.background,
                                       run.poses if refine else None)
             loss = loss + loss_mv.detach() if loss_mv is not None else loss
         if refine:  # the strategy's geometry (ground completion, sky votes) sees the view where it is rendered
@@ -346,17 +362,29 @@ class MapOptimizer:
 
     def align_views(self, result: OptimizedMap, keyframes: list[Keyframe], indices: list[int]) -> np.ndarray:
         """(len(indices), 4, 4) T_camera_world of keyframes `indices` aligned to their images with the map frozen
-        (`config.heldout_align`; see `poses.align_view`), each from its pose as the run left it."""
+        (`config.heldout_align`, coarse to fine; see `poses.align_view`), each from its pose as the run left it and
+        kept there when the aligned pose renders its image worse (the loss at the render width)."""
         c = self.config
+        a = c.heldout_align
+        fine = min(a.fine_iterations, a.iterations) if 0 < a.width < c.width else a.iterations
+        stages = [(a.width, a.iterations - fine), (c.width, fine)]
         gs = result.gaussians
         bg = self._background(result)
         frozen = {"means": gs.means.detach(), "quats": gs.params["quats"].detach(), "scales": gs.scales().detach(),
                   "opacities": gs.opacities().detach()}
+        kw = {"backend": c.backend, "background": bg, "ssim_lambda": c.loss.ssim_lambda, "gamma": c.loss.gamma}
         out = []
         for i in indices:
+            frozen["colors"] = gs.colors(keyframes[i].camera.position).detach()
+            given = vm = self.viewmat(result, keyframes, i)
+            for width, steps in stages:
+                if steps:
+                    kf = keyframes[i].resized(width)
+                    vm = align_view(frozen, kf.camera, kf.image, vm, result.scene_scale, a, iterations=steps, **kw)
             kf = keyframes[i].resized(c.width)
-            frozen["colors"] = gs.colors(kf.camera.position).detach()
-            out.append(align_view(frozen, kf.camera, kf.image, self.viewmat(result, keyframes, i),
-                                  result.scene_scale, c.heldout_align, backend=c.backend, background=bg,
-                                  ssim_lambda=c.loss.ssim_lambda, gamma=c.loss.gamma))
+            target = torch.from_numpy(np.ascontiguousarray(kf.image, np.float32))
+            with torch.no_grad():
+                worse = (view_loss(frozen, kf.camera, target, torch.from_numpy(vm).float(), **kw)
+                         >= view_loss(frozen, kf.camera, target, torch.from_numpy(given).float(), **kw))
+            out.append(given if worse else vm)
         return np.stack(out) if out else np.zeros((0, 4, 4))

@@ -23,7 +23,7 @@ from super4dr_core.mapping.config import HeldoutAlignConfig, PoseRefineConfig
 from super4dr_core.mapping.losses import photometric_loss
 from super4dr_core.mapping.render import render
 
-__all__ = ["PoseCorrections", "align_view", "pose_errors"]
+__all__ = ["PoseCorrections", "align_view", "pose_errors", "view_loss"]
 
 
 def _skew(v: torch.Tensor) -> torch.Tensor:
@@ -92,22 +92,33 @@ class PoseCorrections:
 
 
 def align_view(frozen: dict[str, torch.Tensor], camera: Camera, image: np.ndarray, viewmat: np.ndarray,
-               scene_scale: float, config: HeldoutAlignConfig, *, backend: str = "numba",
-               background: torch.Tensor | None = None, ssim_lambda: float = 0.1, gamma: float = 1.0) -> np.ndarray:
+               scene_scale: float, config: HeldoutAlignConfig, *, iterations: int | None = None,
+               backend: str = "numba", background: torch.Tensor | None = None, ssim_lambda: float = 0.1,
+               gamma: float = 1.0) -> np.ndarray:
     """The T_camera_world (4, 4) that best renders `image` from the frozen gaussians (`frozen`: detached means,
     quats, scales, opacities, colors), found from `viewmat` by `config.iterations` Adam steps on the training's
-    photometric loss (Eq. 32) over one pose correction (as `PoseCorrections`, without the pull toward the start)."""
+    photometric loss (Eq. 32) over one pose correction (as `PoseCorrections`, without the pull toward the start);
+    `iterations` in place of the config's."""
     start = Camera(camera.K, np.asarray(viewmat, np.float64), camera.width, camera.height)
     corr = PoseCorrections(1, [0], scene_scale, PoseRefineConfig(
         enabled=True, start_iter=0, lr_rotation=config.lr_rotation, lr_translation=config.lr_translation,
         reg_weight=0.0))
     target = torch.from_numpy(np.ascontiguousarray(image, np.float32))
-    for _ in range(config.iterations):
-        out = render(frozen["means"], frozen["quats"], frozen["scales"], frozen["opacities"], frozen["colors"], start,
-                     backend=backend, background=background, viewmat=corr.viewmat(0, start), geometry=False)
-        photometric_loss(out.rgb, target, ssim_lambda=ssim_lambda, gamma=gamma).backward()
+    for _ in range(config.iterations if iterations is None else iterations):
+        view_loss(frozen, start, target, corr.viewmat(0, start), backend=backend, background=background,
+                  ssim_lambda=ssim_lambda, gamma=gamma).backward()
         corr.step()
     return corr.refined_viewmats([start])[0]
+
+
+def view_loss(frozen: dict[str, torch.Tensor], camera: Camera, target: torch.Tensor, viewmat: torch.Tensor, *,
+              backend: str = "numba", background: torch.Tensor | None = None, ssim_lambda: float = 0.1,
+              gamma: float = 1.0) -> torch.Tensor:
+    """The photometric loss (Eq. 32) of `target` (H, W, C) against the frozen gaussians rendered from `viewmat`
+    (a T_camera_world, differentiable)."""
+    out = render(frozen["means"], frozen["quats"], frozen["scales"], frozen["opacities"], frozen["colors"], camera,
+                 backend=backend, background=background, viewmat=viewmat, geometry=False)
+    return photometric_loss(out.rgb, target, ssim_lambda=ssim_lambda, gamma=gamma)
 
 
 def pose_errors(T_world_camera: np.ndarray, reference: np.ndarray) -> dict[str, float]:

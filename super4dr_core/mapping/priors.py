@@ -328,15 +328,20 @@ class PriorSet:
         return {k: (getattr(self, k).name if getattr(self, k) is not None else "off")
                 for k in ("depth", "normal", "sky")}
 
+    def built(self) -> set[tuple[int, int]]:
+        """The (keyframe index, width) of every view's priors built so far."""
+        return set(self._cache)
+
     def get(self, index: int, keyframe: Keyframe, neighbours: Sequence[Keyframe] = ()) -> ViewPriors:
-        """The priors of keyframe `index`, computed once (`neighbours`: nearby keyframes, for the sky's parallax
-        test)."""
-        if index not in self._cache:
+        """The priors of keyframe `index` at the keyframe's resolution, computed once per resolution (`neighbours`:
+        nearby keyframes at the same resolution, for the sky's parallax test)."""
+        key = (index, keyframe.camera.width)
+        if key not in self._cache:
             d = self.depth(keyframe) if self.depth is not None else None
-            self._cache[index] = ViewPriors(depth=d, normals=self.normal(keyframe, d) if self.normal is not None
-                                            else None,
-                                            sky=self.sky(keyframe, neighbours) if self.sky is not None else None)
-        return self._cache[index]
+            self._cache[key] = ViewPriors(depth=d, normals=self.normal(keyframe, d) if self.normal is not None
+                                          else None,
+                                          sky=self.sky(keyframe, neighbours) if self.sky is not None else None)
+        return self._cache[key]
 
 
 def build_priors(points: np.ndarray, up: np.ndarray, *, depth_model: str = "", sky_model: str = "",
