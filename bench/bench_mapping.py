@@ -16,13 +16,13 @@
                --multipliers 1 runs the first only (make bench-mapping-convergence: --iterations 1500, the default).
                Held-out PSNR every --eval-every iterations: the gap is given to the long run's end and to its best
                point.
---odometry-poses  issue 22's targets: the demo's job (the node's keyframe spacing, 60 keyframes, 500 iterations,
-               120k gaussians, RadarGrowth at the node's 320x240 with its coarse-to-fine schedule) on the demo
-               recording and a second seed (--seeds), from the odometry's poses (--registration: planar, as the
-               demo's odom_node; 6dof, the node's default) and from the ground truth; maps compared with the
-               reference after the trajectory's rigid alignment, as in the demo. Targets: F >= 1.5x the radar map's and >= 0.9x the ground-truth-pose run's, held-out PSNR
-               within 1 dB of it (given both at the held-out views' given poses and with each aligned to its image,
-               the map frozen: `heldout_align`).
+--odometry-poses  issue 22's targets: the demo's job (the node's keyframe spacing, 60 keyframes, 500 iterations, 120k
+               gaussians, RadarGrowth at the node's 320x240 with its coarse-to-fine schedule) on the demo recording and
+               a second seed (--seeds), from the odometry's poses (--registration: planar, as the demo's odom_node;
+               6dof, the node's default) and from the ground truth; maps compared with the reference after the
+               trajectory's rigid alignment, as in the demo. Targets: F >= 1.5x the radar map's and >= 0.9x the
+               ground-truth-pose run's, held-out PSNR within 1 dB of it (given both at the held-out views' given poses
+               and with each aligned to its image, the map frozen: `heldout_align`).
 With no selection, --quality and --speed run. Results: out/bench/mapping_*.json.
 """
 
