@@ -71,8 +71,9 @@ def test_optimizer_loss_goes_down_and_vanilla_changes_nothing_radar(small_input)
 
 def test_coarse_to_fine_renders_the_first_iterations_coarser(small_input, monkeypatch):
     """The resolution schedule: the first half of the iterations renders (and takes its priors) at the coarse
-    width, the rest and the held-out scores at the render width, and the map is as good as one trained at the
-    render width throughout."""
+    width, the rest and the held-out scores at the render width; after 60 iterations the map's held-out PSNR is
+    within 0.6 dB of one trained at the render width throughout (on the demo's 500-iteration job the schedule's
+    map scores higher: docs/mapping.md)."""
     from super4dr_core.mapping.gaussians import Gaussians
 
     widths: list[int] = []

@@ -146,12 +146,18 @@ def test_heldout_alignment_finds_the_pose_error_of_held_out_views(street_recordi
         C[:3, 3] = 0.10 * _unit(rng)
         kf.camera = Camera(kf.camera.K, np.linalg.inv(kf.camera.T_world_camera @ C), kf.camera.width,
                            kf.camera.height)
-    metrics, _ = optimize_and_export(inp, cfg, tmp_path / "out")
+    metrics, result = optimize_and_export(inp, cfg, tmp_path / "out")
     err = metrics["heldout_alignment"]["pose_error"]
     assert err["given"]["rotation_mean_deg"] == pytest.approx(0.8, abs=1e-6)
     assert err["aligned"]["rotation_mean_deg"] < 0.5 * err["given"]["rotation_mean_deg"], err
     assert err["aligned"]["translation_rmse_m"] < 0.8 * err["given"]["translation_rmse_m"], err
     assert metrics["test_psnr_aligned_db"] > metrics["test_psnr_db"] + 0.8, metrics
+    # a view keeps its given pose where the aligned one renders its image worse: an alignment that diverges (steps of
+    # 0.5 rad) moves none
+    wild = from_dict(MapOptimizerConfig, {"iterations": 150, "holdout_every": 4, "width": 160, "heldout_align": {
+        "width": 80, "lr_rotation": 0.5, "lr_translation": 0.5}})
+    given = np.stack([MapOptimizer.viewmat(result, inp.keyframes, i) for i in test])
+    assert np.array_equal(MapOptimizer(wild).align_views(result, inp.keyframes, test), given)
     off = from_dict(MapOptimizerConfig, {"iterations": 5, "holdout_every": 4, "heldout_align": {"iterations": 0}})
     m_off, _ = optimize_and_export(inp, off, tmp_path / "off")
     assert "test_psnr_db" in m_off and "test_psnr_aligned_db" not in m_off and "heldout_alignment" not in m_off
