@@ -94,10 +94,9 @@ class HeldoutAlignConfig:
     iterations: int = bounded(50, 0)  # Adam steps per held-out view (0: off, metrics at the given poses only)
     lr_rotation: float = bounded(1e-3, 0.0)  # Adam learning rate of the rotation vector (rad)
     lr_translation: float = bounded(1e-3, 0.0)  # Adam learning rate of the translation (x scene scale)
-    # coarse to fine: the first steps render at `width` (0, or not below the render width: the render width
-    # throughout; a render costs (width / render width)^2), the last `fine_iterations` at the render width
-    width: int = bounded(160, 0)
-    fine_iterations: int = bounded(10, 0)
+    # coarse to fine (a render costs (width / render width)^2):
+    width: int = bounded(160, 0)  # the first steps' render width (0, or not below the render width: it throughout)
+    fine_iterations: int = bounded(10, 0)  # of the steps, the last ones, at the render width
 
 
 @dataclass
