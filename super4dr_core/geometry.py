@@ -95,17 +95,41 @@ def planar_part(T: np.ndarray) -> np.ndarray:
     return out.reshape(T.shape)
 
 
+def so3_exp(rotvec: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a rotation vector (3,) by Rodrigues' formula (scipy's `Rotation.from_rotvec`, a tenth of
+    its time on one rotation: it runs several times per scan)."""
+    v = np.asarray(rotvec, dtype=np.float64)
+    theta = float(np.sqrt(v @ v))
+    K = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    if theta < 1e-12:
+        return np.eye(3) + K
+    half = np.sin(0.5 * theta) / theta
+    return np.eye(3) + (np.sin(theta) / theta) * K + (2.0 * half * half) * (K @ K)
+
+
+def so3_log(R: np.ndarray) -> np.ndarray:
+    """Rotation vector (3,) of a rotation matrix, the inverse of `so3_exp` (angles up to pi); within a few
+    degrees of pi, where the closed form loses precision, scipy's `Rotation.as_rotvec`."""
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])  # 2 sin(theta) axis
+    sin = 0.5 * float(np.sqrt(w @ w))
+    cos = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+    if cos < -0.999:
+        return Rotation.from_matrix(R).as_rotvec()
+    theta = float(np.arctan2(sin, cos))
+    return (0.5 * (theta / sin if sin > 1e-12 else 1.0)) * w
+
+
 def se3_exp(xi: np.ndarray) -> np.ndarray:
     """Pose from a twist (6,) = (translation, rotation vector), first-order translation coupling."""
     T = np.eye(4)
-    T[:3, :3] = Rotation.from_rotvec(xi[3:]).as_matrix()
+    T[:3, :3] = so3_exp(xi[3:])
     T[:3, 3] = xi[:3]
     return T
 
 
 def se3_log(T: np.ndarray) -> np.ndarray:
     """Inverse of `se3_exp`: (translation, rotation vector)."""
-    return np.concatenate([T[:3, 3], Rotation.from_matrix(T[:3, :3]).as_rotvec()])
+    return np.concatenate([T[:3, 3], so3_log(T[:3, :3])])
 
 
 def weighted_kabsch(src: np.ndarray, dst: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:

@@ -7,8 +7,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from super4dr_core.geometry import (
-    interpolate_pose, invert, make_pose, matrix_to_quat, quat_to_matrix, se3_exp, se3_log, transform_points,
-    weighted_kabsch,
+    interpolate_pose, invert, make_pose, matrix_to_quat, quat_to_matrix, se3_exp, se3_log, so3_exp, so3_log,
+    transform_points, weighted_kabsch,
 )
 
 
@@ -37,6 +37,22 @@ def test_se3_exp_log_inverse():
     for _ in range(20):
         xi = np.concatenate([rng.normal(size=3), rng.normal(size=3) * 0.5])
         np.testing.assert_allclose(se3_log(se3_exp(xi)), xi, atol=1e-10)
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-9, 1e-6, 1e-3, 0.1, 1.0, 3.0, np.pi - 1e-2, np.pi - 1e-6, np.pi])
+def test_so3_exp_and_log_equal_scipys(angle):
+    """The closed forms give scipy's rotations and rotation vectors at every angle, the small ones of a radar
+    step and those near pi (where the log takes scipy's own)."""
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        axis = rng.normal(size=3)
+        v = axis / np.linalg.norm(axis) * angle
+        R = Rotation.from_rotvec(v).as_matrix()
+        np.testing.assert_allclose(so3_exp(v), R, atol=1e-14)
+        log = so3_log(R)
+        np.testing.assert_allclose(so3_exp(log), R, atol=1e-12)
+        if angle < np.pi - 1e-3:  # at pi, v and -v are one rotation
+            np.testing.assert_allclose(log, Rotation.from_matrix(R).as_rotvec(), atol=1e-13)
 
 
 def test_weighted_kabsch_recovers_transform_and_ignores_zero_weight_outliers():

@@ -223,6 +223,33 @@ def test_knn_and_fps_kernels_match_their_references():
     assert np.array_equal(fast, slow) and len(set(fast.tolist())) == 64
 
 
+def test_sorted_knn_kernel_equals_the_brute_force(vod_bag):
+    """The sweep along x (the network's neighbour search) returns the brute force's indices, index for index, ties
+    included (the k smallest (distance, index) pairs): on real VoD scans prepared as the network's input (short
+    scans padded with repeated points) against a 10-scan submap's size, and on random clouds with duplicates and
+    integer coordinates."""
+    from super4dr_core.io.bags import BagReader
+    from super4dr_core.odometry._kernels import knn_brute, knn_sorted
+
+    cfg = NetworkConfig()
+    rng = np.random.default_rng(0)
+    with BagReader(vod_bag) as bag:
+        scans = [prepare_scan(s.xyz, None, None, cfg, rng).xyz.astype(np.float64)
+                 for s, _ in zip(bag.radar_scans("/radar/points"), range(40))]
+    pairs = [(scans[i][None], np.concatenate(scans[max(0, i - 4):i])[None]) for i in range(1, len(scans))]
+    for _ in range(200):
+        n, m = rng.integers(1, 200, 2)
+        q, r = rng.normal(0, rng.uniform(0.1, 10), (2, n, 3)), rng.normal(0, 5, (2, m, 3))
+        if rng.random() < 0.5:  # exact ties
+            q, r = np.round(q), np.round(r)
+        r[:, : m // 3] = r[:, :1]  # duplicates
+        pairs.append((q, r))
+    for q, r in pairs:
+        for k in {1, 8, 16, r.shape[1]}:
+            k = min(k, r.shape[1])
+            assert np.array_equal(knn_sorted(q, r, k), knn_brute(q, r, k))
+
+
 def test_dbscan_labels_equal_scikit_learns(vod_bag):
     """The network's clustering (the numba kernel, and its reference from scipy's pairs and connected components)
     gives scikit-learn's DBSCAN labels, label for label, on real VoD scans and on random clouds of every density

@@ -2,7 +2,8 @@
 
 Each has a plain numpy/scipy reference elsewhere that the tests compare it with: `grid_query` with
 nn_grid.query_reference (cKDTree), `icp` with geometric.register_points(..., backend="python"), `dbscan` with
-scans.dbscan_labels(..., backend="scipy") (and scikit-learn's DBSCAN).
+scans.dbscan_labels(..., backend="scipy") (and scikit-learn's DBSCAN), `knn_sorted` with `knn_brute` (and
+torch's cdist + topk).
 """
 
 import numpy as np
@@ -219,6 +220,57 @@ def knn_brute(query, ref, k):
                     filled += 1
                 if filled == k:
                     worst = best_d[k - 1]
+            for p in range(k):
+                out[b, i, p] = best_i[p]
+    return out
+
+
+@njit(cache=True, nogil=True)
+def knn_sorted(query, ref, k):
+    """`knn_brute`'s indices, index for index (the k smallest (distance, index) pairs, nearest first), by a sweep
+    outward from each query along the reference points sorted by x: it stops once the x gap alone exceeds the
+    k-th distance, so a query visits its neighbourhood, not every point."""
+    B, nq = query.shape[0], query.shape[1]
+    nr = ref.shape[1]
+    out = np.empty((B, nq, k), np.int64)
+    best_d = np.empty(k)
+    best_i = np.empty(k, np.int64)
+    for b in range(B):
+        r = ref[b]
+        order = np.argsort(r[:, 0])
+        xs = np.empty(nr)
+        for a in range(nr):
+            xs[a] = r[order[a], 0]
+        for i in range(nq):
+            qx, qy, qz = query[b, i, 0], query[b, i, 1], query[b, i, 2]
+            hi = np.searchsorted(xs, qx)
+            lo = hi - 1
+            filled = 0
+            while lo >= 0 or hi < nr:
+                # the nearer side in x next
+                if hi >= nr or (lo >= 0 and qx - xs[lo] <= xs[hi] - qx):
+                    a = lo
+                    lo -= 1
+                else:
+                    a = hi
+                    hi += 1
+                dx = qx - xs[a]
+                if filled == k and dx * dx > best_d[k - 1]:
+                    break  # every point further along x is further than the k-th
+                j = order[a]
+                dx, dy, dz = qx - r[j, 0], qy - r[j, 1], qz - r[j, 2]
+                d = dx * dx + dy * dy + dz * dz
+                if filled == k and (d > best_d[k - 1] or (d == best_d[k - 1] and j > best_i[k - 1])):
+                    continue
+                pos = filled if filled < k else k - 1
+                while pos > 0 and (best_d[pos - 1] > d or (best_d[pos - 1] == d and best_i[pos - 1] > j)):
+                    best_d[pos] = best_d[pos - 1]
+                    best_i[pos] = best_i[pos - 1]
+                    pos -= 1
+                best_d[pos] = d
+                best_i[pos] = j
+                if filled < k:
+                    filled += 1
             for p in range(k):
                 out[b, i, p] = best_i[p]
     return out

@@ -23,6 +23,7 @@ torch is imported here: import this module only where the learned estimator is u
 from __future__ import annotations
 
 from dataclasses import dataclass
+from itertools import islice
 
 import numpy as np
 import torch
@@ -59,14 +60,14 @@ def batch_scans(scans: list[PreparedScan], device: torch.device | str = "cpu"
 
 def knn(query: torch.Tensor, ref: torch.Tensor, k: int) -> torch.Tensor:
     """Indices (B, Nq, k) of the k nearest `ref` points of each `query` point, nearest first (no gradient: on
-    the CPU a numba kernel, elsewhere cdist + topk)."""
+    the CPU a numba kernel, a sweep along x that gives the brute force's indices; elsewhere cdist + topk)."""
     k = min(k, ref.shape[1])
     if query.device.type == "cpu":
-        from super4dr_core.odometry._kernels import knn_brute  # deferred: numba kernels
+        from super4dr_core.odometry._kernels import knn_sorted  # deferred: numba kernels
 
         q = query.detach().to(torch.float64).numpy()
         r = ref.detach().to(torch.float64).numpy()
-        return torch.from_numpy(knn_brute(q, r, k))
+        return torch.from_numpy(knn_sorted(q, r, k))
     return torch.cdist(query, ref).topk(k, dim=-1, largest=False).indices
 
 
@@ -74,6 +75,8 @@ def gather(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     """x (B, N, C), idx (B, M, K) -> (B, M, K, C) (rows by index_select over the flattened batch: on the CPU
     several times faster than torch.gather with an expanded index)."""
     B, M, K = idx.shape
+    if B == 1:  # inference: no batch offsets
+        return x[0].index_select(0, idx.reshape(-1)).reshape(1, M, K, x.shape[-1])
     N = x.shape[1]
     flat = (idx + (torch.arange(B, device=idx.device) * N).view(B, 1, 1)).reshape(-1)
     return x.reshape(B * N, -1).index_select(0, flat).reshape(B, M, K, x.shape[-1])
@@ -84,7 +87,7 @@ def mlp(sizes: list[int], last_act: bool = True) -> nn.Sequential:
     for i in range(len(sizes) - 1):
         layers.append(nn.Linear(sizes[i], sizes[i + 1]))
         if i < len(sizes) - 2 or last_act:
-            layers.append(nn.LeakyReLU(0.1))
+            layers.append(nn.LeakyReLU(0.1, inplace=True))  # on its Linear's own output: no copy
     return nn.Sequential(*layers)
 
 
@@ -96,10 +99,18 @@ class SetConv(nn.Module):
         self.k = k
         self.mlp = mlp([c_in + 3, c_out, c_out])
 
-    def forward(self, xyz: torch.Tensor, feats: torch.Tensor, nbr: torch.Tensor) -> torch.Tensor:
-        rel = gather(xyz, nbr) - xyz.unsqueeze(2)
-        f = gather(feats, nbr) if feats.shape[-1] else rel[..., :0]
-        return self.mlp(torch.cat([f, rel], -1)).amax(dim=2)
+    def forward(self, xyz: torch.Tensor, feats: torch.Tensor, nbr: torch.Tensor,
+                rel: torch.Tensor | None = None) -> torch.Tensor:
+        """rel: the neighbours' offsets (B, N, k, 3) when known (`offsets`)."""
+        if rel is None:
+            rel = offsets(xyz, nbr)
+        x = torch.cat([gather(feats, nbr), rel], -1) if feats.shape[-1] else rel
+        return self.mlp(x).amax(dim=2)
+
+
+def offsets(xyz: torch.Tensor, nbr: torch.Tensor) -> torch.Tensor:
+    """x_j - x_i (B, N, k, 3) of each point's neighbours nbr (B, N, k)."""
+    return gather(xyz, nbr) - xyz.unsqueeze(2)
 
 
 def scatter_mean(x: torch.Tensor, labels: torch.Tensor, n_clusters: int) -> torch.Tensor:
@@ -156,20 +167,21 @@ class CostVolume(nn.Module):
 
     def forward(self, xs, xt, projected, nbr_s) -> tuple[torch.Tensor, ...]:
         """projected: `project`'s per-point terms; nbr_s (B, N, k_patch): each source point's source neighbours
-        (rigid motion keeps them). Returns (patch costs (B, N, C), match logits (B, N, K), target neighbour
-        indices (B, N, K), squared distance to the nearest target point (B, N))."""
+        (rigid motion keeps them). Returns (patch costs (B, N, C), match logits (B, N, K), the K nearest
+        target points (B, N, K, 3), squared distance to the nearest target point (B, N))."""
         a_s, a_t = projected
         nbr_t = knn(xs, xt, self.k_cost)  # (B, N, K) target neighbours of each source point
-        rel = xs.unsqueeze(2) - gather(xt, nbr_t)
+        neighbours = gather(xt, nbr_t)
+        rel = xs.unsqueeze(2) - neighbours
         w_rel = self.cost[0].weight[:, -3:]
-        hidden = a_s.unsqueeze(2) + gather(a_t, nbr_t) + rel @ w_rel.T
-        cost = self.cost[1:](hidden)  # (B, N, K, C): the rest of the cost MLP
+        cost = a_s.unsqueeze(2) + gather(a_t, nbr_t) + rel @ w_rel.T
+        for layer in islice(self.cost, 1, None):  # (B, N, K, C): the rest of the cost MLP
+            cost = layer(cost)
         point_cost = (torch.softmax(self.w_cost(rel), dim=2) * cost).sum(2)  # point-to-patch
-        rel_s = gather(xs, nbr_s) - xs.unsqueeze(2)
-        patch = (torch.softmax(self.w_patch(rel_s), dim=2) * gather(point_cost, nbr_s)).sum(2)  # patch-to-patch
+        patch = (torch.softmax(self.w_patch(offsets(xs, nbr_s)), dim=2) * gather(point_cost, nbr_s)).sum(2)
         d2 = rel.square().sum(-1)  # (B, N, K)
         proximity = -d2 / (2 * torch.exp(2 * self.log_sigma))
-        return patch, proximity + self.match(cost).squeeze(-1), nbr_t, d2.amin(-1)
+        return patch, proximity + self.match(cost).squeeze(-1), neighbours, d2.amin(-1)
 
 
 def quat_to_rotmat(q: torch.Tensor) -> torch.Tensor:
@@ -237,8 +249,9 @@ class RadarOdometryNet(nn.Module):
         scan's encoding serves as source and target."""
         c = self.config
         nbr = knn(xyz, xyz, max(c.k_small, c.k_large, c.k_patch))  # nearest first: each size is a prefix
-        f = torch.cat([self.conv_small(xyz, feats, nbr[..., :c.k_small]),
-                       self.conv_large(xyz, feats, nbr[..., :c.k_large])], -1)
+        rel = offsets(xyz, nbr)
+        f = torch.cat([self.conv_small(xyz, feats, nbr[..., :c.k_small], rel[:, :, :c.k_small]),
+                       self.conv_large(xyz, feats, nbr[..., :c.k_large], rel[:, :, :c.k_large])], -1)
         h = None
         if self.clusters is not None:
             h = self.clusters(xyz - xyz.mean(dim=1, keepdim=True), f, labels)
@@ -275,7 +288,7 @@ class RadarOdometryNet(nn.Module):
         projected = self.cost.project(fs, hs, ft, ht)
         for _ in range(max(c.iterations, 1)):
             moved = transform(R, t, xs)
-            motion, logits, nbr, d2 = self.cost(moved, xt, projected, patch)
+            motion, logits, neighbours, d2 = self.cost(moved, xt, projected, patch)
             # Eq. 5 with the GRU state of the sequence as context, plus a prior that starts the confidence like a
             # trimmed ICP (far from any target point: low)
             prior_logit = -d2 / (2 * torch.exp(2 * self.log_sigma_confidence))
@@ -284,7 +297,7 @@ class RadarOdometryNet(nn.Module):
             if c.iterations == 0:
                 break
             # soft correspondence among the target neighbours, then the weighted Kabsch step
-            matched = (torch.softmax(logits, dim=-1).unsqueeze(-1) * gather(xt, nbr)).sum(2)
+            matched = (torch.softmax(logits, dim=-1).unsqueeze(-1) * neighbours).sum(2)
             dR, dt = (planar_kabsch if c.planar else weighted_kabsch)(moved, matched, weights)
             R, t = dR @ R, (dR @ t.unsqueeze(-1)).squeeze(-1) + dt
         hidden = self.gru(motion.amax(dim=1), hidden)  # max-pooled global motion feature, over time
