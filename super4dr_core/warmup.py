@@ -34,7 +34,7 @@ def _odometry() -> None:
     _kernels.icp(pts[:16], grid.points, grid.cell_start, grid.origin, grid.cell_m, grid.dims, np.eye(4),
                  1.0, 1, 0.01, 3)
     _kernels.farthest_points(pts, 8, 0)  # the learned estimator's sampling and neighbour search
-    _kernels.knn_sorted(pts[None, :8], pts[None], 4)
+    _kernels.knn_grid(pts[None, :8], pts[None], 4)
     _kernels.dbscan(pts, 3.0, 3)  # its cluster labels
 
 

@@ -223,13 +223,13 @@ def test_knn_and_fps_kernels_match_their_references():
     assert np.array_equal(fast, slow) and len(set(fast.tolist())) == 64
 
 
-def test_sorted_knn_kernel_equals_the_brute_force(vod_bag):
-    """The sweep along x (the network's neighbour search) returns the brute force's indices, index for index, ties
+def test_grid_knn_kernel_equals_the_brute_force(vod_bag):
+    """The grid search (the network's neighbour search) returns the brute force's indices, index for index, ties
     included (the k smallest (distance, index) pairs): on real VoD scans prepared as the network's input (short
     scans padded with repeated points) against a 10-scan submap's size, and on random clouds with duplicates and
     integer coordinates."""
     from super4dr_core.io.bags import BagReader
-    from super4dr_core.odometry._kernels import knn_brute, knn_sorted
+    from super4dr_core.odometry._kernels import knn_brute, knn_grid
 
     cfg = NetworkConfig()
     rng = np.random.default_rng(0)
@@ -247,7 +247,7 @@ def test_sorted_knn_kernel_equals_the_brute_force(vod_bag):
     for q, r in pairs:
         for k in {1, 8, 16, r.shape[1]}:
             k = min(k, r.shape[1])
-            assert np.array_equal(knn_sorted(q, r, k), knn_brute(q, r, k))
+            assert np.array_equal(knn_grid(q, r, k), knn_brute(q, r, k))
 
 
 def test_dbscan_labels_equal_scikit_learns(vod_bag):

@@ -2,7 +2,7 @@
 
 Each has a plain numpy/scipy reference elsewhere that the tests compare it with: `grid_query` with
 nn_grid.query_reference (cKDTree), `icp` with geometric.register_points(..., backend="python"), `dbscan` with
-scans.dbscan_labels(..., backend="scipy") (and scikit-learn's DBSCAN), `knn_sorted` with `knn_brute` (and
+scans.dbscan_labels(..., backend="scipy") (and scikit-learn's DBSCAN), `knn_grid` with `knn_brute` (and
 torch's cdist + topk).
 """
 
@@ -226,10 +226,10 @@ def knn_brute(query, ref, k):
 
 
 @njit(cache=True, nogil=True)
-def knn_sorted(query, ref, k):
-    """`knn_brute`'s indices, index for index (the k smallest (distance, index) pairs, nearest first), by a sweep
-    outward from each query along the reference points sorted by x: it stops once the x gap alone exceeds the
-    k-th distance, so a query visits its neighbourhood, not every point."""
+def knn_grid(query, ref, k):
+    """`knn_brute`'s indices, index for index (the k smallest (distance, index) pairs, nearest first), from a
+    2-D grid over the reference points' x, y (about 3 points per cell): each query visits rings of cells around
+    its own, nearest first, until the next ring cannot hold a point nearer than its k-th."""
     B, nq = query.shape[0], query.shape[1]
     nr = ref.shape[1]
     out = np.empty((B, nq, k), np.int64)
@@ -237,40 +237,71 @@ def knn_sorted(query, ref, k):
     best_i = np.empty(k, np.int64)
     for b in range(B):
         r = ref[b]
-        order = np.argsort(r[:, 0])
-        xs = np.empty(nr)
-        for a in range(nr):
-            xs[a] = r[order[a], 0]
+        x0, x1, y0, y1 = r[0, 0], r[0, 0], r[0, 1], r[0, 1]
+        for j in range(1, nr):
+            x0, x1 = min(x0, r[j, 0]), max(x1, r[j, 0])
+            y0, y1 = min(y0, r[j, 1]), max(y1, r[j, 1])
+        cell = max(np.sqrt(3.0 * max(x1 - x0, 1e-3) * max(y1 - y0, 1e-3) / nr), 1e-3)
+        nx = min(int((x1 - x0) / cell) + 1, 4096)
+        ny = min(int((y1 - y0) / cell) + 1, 4096)
+        cell = max((x1 - x0) / (nx - 0.5), (y1 - y0) / (ny - 0.5), cell)  # every point inside the grid
+        # counting sort of the points by cell (CSR: start[c] .. start[c + 1])
+        cid = np.empty(nr, np.int64)
+        start = np.zeros(nx * ny + 1, np.int64)
+        for j in range(nr):
+            c = int((r[j, 0] - x0) / cell) * ny + int((r[j, 1] - y0) / cell)
+            cid[j] = c
+            start[c + 1] += 1
+        for c in range(nx * ny):
+            start[c + 1] += start[c]
+        fill = start[:-1].copy()
+        members = np.empty(nr, np.int64)
+        for j in range(nr):
+            members[fill[cid[j]]] = j
+            fill[cid[j]] += 1
         for i in range(nq):
             qx, qy, qz = query[b, i, 0], query[b, i, 1], query[b, i, 2]
-            hi = np.searchsorted(xs, qx)
-            lo = hi - 1
+            cx = min(max(int(np.floor((qx - x0) / cell)), -1), nx)  # may lie outside: clipped to a ring around
+            cy = min(max(int(np.floor((qy - y0) / cell)), -1), ny)
+            # distance from the query to its cell's border: no point of ring `ring` is nearer than
+            # (ring - 1) * cell + edge
+            fx, fy = (qx - x0) / cell - cx, (qy - y0) / cell - cy
+            edge = cell * max(min(fx, 1.0 - fx, fy, 1.0 - fy), 0.0)
             filled = 0
-            while lo >= 0 or hi < nr:
-                # the nearer side in x next
-                if hi >= nr or (lo >= 0 and qx - xs[lo] <= xs[hi] - qx):
-                    a = lo
-                    lo -= 1
-                else:
-                    a = hi
-                    hi += 1
-                dx = qx - xs[a]
-                if filled == k and dx * dx > best_d[k - 1]:
-                    break  # every point further along x is further than the k-th
-                j = order[a]
-                dx, dy, dz = qx - r[j, 0], qy - r[j, 1], qz - r[j, 2]
-                d = dx * dx + dy * dy + dz * dz
-                if filled == k and (d > best_d[k - 1] or (d == best_d[k - 1] and j > best_i[k - 1])):
-                    continue
-                pos = filled if filled < k else k - 1
-                while pos > 0 and (best_d[pos - 1] > d or (best_d[pos - 1] == d and best_i[pos - 1] > j)):
-                    best_d[pos] = best_d[pos - 1]
-                    best_i[pos] = best_i[pos - 1]
-                    pos -= 1
-                best_d[pos] = d
-                best_i[pos] = j
-                if filled < k:
-                    filled += 1
+            ring = 0
+            max_ring = max(cx + 1, nx - cx, cy + 1, ny - cy)
+            while ring <= max_ring:
+                if filled == k and ring > 0:
+                    gap = (ring - 1) * cell + edge
+                    if gap * gap > best_d[k - 1]:
+                        break
+                for gx in range(cx - ring, cx + ring + 1):
+                    if gx < 0 or gx >= nx:
+                        continue
+                    side = gx == cx - ring or gx == cx + ring
+                    step = 1 if side else 2 * ring
+                    gy = cy - ring
+                    while gy <= cy + ring:
+                        if 0 <= gy < ny:
+                            c = gx * ny + gy
+                            for m in range(start[c], start[c + 1]):
+                                j = members[m]
+                                dx, dy, dz = qx - r[j, 0], qy - r[j, 1], qz - r[j, 2]
+                                d = dx * dx + dy * dy + dz * dz
+                                if filled == k and (d > best_d[k - 1] or (d == best_d[k - 1] and j > best_i[k - 1])):
+                                    continue
+                                pos = filled if filled < k else k - 1
+                                while pos > 0 and (best_d[pos - 1] > d
+                                                   or (best_d[pos - 1] == d and best_i[pos - 1] > j)):
+                                    best_d[pos] = best_d[pos - 1]
+                                    best_i[pos] = best_i[pos - 1]
+                                    pos -= 1
+                                best_d[pos] = d
+                                best_i[pos] = j
+                                if filled < k:
+                                    filled += 1
+                        gy += step
+                ring += 1
             for p in range(k):
                 out[b, i, p] = best_i[p]
     return out

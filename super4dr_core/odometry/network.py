@@ -60,14 +60,14 @@ def batch_scans(scans: list[PreparedScan], device: torch.device | str = "cpu"
 
 def knn(query: torch.Tensor, ref: torch.Tensor, k: int) -> torch.Tensor:
     """Indices (B, Nq, k) of the k nearest `ref` points of each `query` point, nearest first (no gradient: on
-    the CPU a numba kernel, a sweep along x that gives the brute force's indices; elsewhere cdist + topk)."""
+    the CPU a numba kernel over a 2-D grid that gives the brute force's indices; elsewhere cdist + topk)."""
     k = min(k, ref.shape[1])
     if query.device.type == "cpu":
-        from super4dr_core.odometry._kernels import knn_sorted  # deferred: numba kernels
+        from super4dr_core.odometry._kernels import knn_grid  # deferred: numba kernels
 
         q = query.detach().to(torch.float64).numpy()
         r = ref.detach().to(torch.float64).numpy()
-        return torch.from_numpy(knn_sorted(q, r, k))
+        return torch.from_numpy(knn_grid(q, r, k))
     return torch.cdist(query, ref).topk(k, dim=-1, largest=False).indices
 
 
