@@ -171,21 +171,20 @@ def farthest_points(points, n, first):
     network.farthest_point_sampling's numpy loop."""
     m = points.shape[0]
     chosen = np.empty(n, np.int64)
-    d = np.empty(m)
-    chosen[0] = first
-    for i in range(m):
-        d[i] = ((points[i, 0] - points[first, 0]) ** 2 + (points[i, 1] - points[first, 1]) ** 2
-                + (points[i, 2] - points[first, 2]) ** 2)
-    for k in range(1, n):
-        best = 0
-        for i in range(1, m):
-            if d[i] > d[best]:
-                best = i
+    d = np.full(m, np.inf)
+    best = first
+    for k in range(n):
         chosen[k] = best
+        # one pass: each point's distance to the chosen set, and the farthest point (its first index)
+        px, py, pz = points[best, 0], points[best, 1], points[best, 2]
+        far, far_d = 0, -1.0
         for i in range(m):
-            v = ((points[i, 0] - points[best, 0]) ** 2 + (points[i, 1] - points[best, 1]) ** 2
-                 + (points[i, 2] - points[best, 2]) ** 2)
-            d[i] = min(d[i], v)
+            v = (points[i, 0] - px) ** 2 + (points[i, 1] - py) ** 2 + (points[i, 2] - pz) ** 2
+            if v < d[i]:
+                d[i] = v
+            if d[i] > far_d:
+                far, far_d = i, d[i]
+        best = far
     return chosen
 
 
