@@ -36,6 +36,8 @@ def _odometry() -> None:
     _kernels.farthest_points(pts, 8, 0)  # the learned estimator's sampling and neighbour search
     _kernels.knn_grid(pts[None, :8], pts[None], 4)
     _kernels.dbscan(pts, 3.0, 3)  # its cluster labels
+    for dtype in (np.float32, np.float64):  # the point budget's voxels, on scans of either precision
+        _kernels.voxel_first(pts.astype(dtype), dtype(0.5))
 
 
 def _render() -> None:

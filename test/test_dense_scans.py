@@ -22,6 +22,19 @@ def test_voxel_subsample_keeps_one_point_per_voxel():
     assert len(np.unique(keys[keep], axis=0)) == len(keep) and np.all(np.diff(keep) > 0)
 
 
+def test_voxel_kernel_equals_the_numpy_reference():
+    """The hashed voxels (the default) keep the points np.unique keeps, index for index: float32 and float64
+    clouds of dense-scan sizes, points on voxel borders and duplicates included, every rung of the ladder."""
+    rng = np.random.default_rng(2)
+    clouds = [rng.uniform(-40, 40, (n, 3)) * [1, 1, 0.1] for n in (1, 10, 5000, 20000)]
+    clouds.append(np.round(rng.uniform(-5, 5, (3000, 3)), 1))  # on the borders of the 0.1 m and 0.5 m voxels
+    clouds.append(np.repeat(rng.normal(0, 3, (50, 3)), 20, axis=0))  # duplicates
+    clouds += [c.astype(np.float32) for c in clouds]
+    for xyz in clouds:
+        for voxel in VOXEL_LADDER_M:
+            assert np.array_equal(voxel_subsample(xyz, voxel), voxel_subsample(xyz, voxel, backend="numpy"))
+
+
 def test_point_budget_passes_small_scans_and_fits_large_ones():
     rng = np.random.default_rng(1)
     budget = PointBudget(1500)

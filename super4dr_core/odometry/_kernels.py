@@ -3,7 +3,7 @@
 Each has a plain numpy/scipy reference elsewhere that the tests compare it with: `grid_query` with
 nn_grid.query_reference (cKDTree), `icp` with geometric.register_points(..., backend="python"), `dbscan` with
 scans.dbscan_labels(..., backend="scipy") (and scikit-learn's DBSCAN), `knn_grid` with `knn_brute` (and
-torch's cdist + topk).
+torch's cdist + topk), `voxel_first` with geometric.voxel_subsample(..., backend="numpy").
 """
 
 import numpy as np
@@ -304,6 +304,37 @@ def knn_grid(query, ref, k):
             for p in range(k):
                 out[b, i, p] = best_i[p]
     return out
+
+
+@njit(cache=True, nogil=True)
+def voxel_first(xyz, voxel):
+    """Indices (ascending) of the first point of each occupied voxel of edge `voxel` (a scalar of xyz's dtype:
+    the voxel keys are floor(xyz / voxel) in that precision, as numpy computes them), by an open-addressing hash
+    of the keys in input order; the reference is geometric.voxel_subsample's `np.unique`."""
+    n = xyz.shape[0]
+    size = 16
+    while size < 2 * n:
+        size *= 2
+    mask = size - 1
+    used = np.zeros(size, np.bool_)
+    kx = np.empty(size, np.int64)
+    ky = np.empty(size, np.int64)
+    kz = np.empty(size, np.int64)
+    out = np.empty(n, np.int64)
+    count = 0
+    for i in range(n):
+        a = np.int64(np.floor(xyz[i, 0] / voxel))
+        b = np.int64(np.floor(xyz[i, 1] / voxel))
+        c = np.int64(np.floor(xyz[i, 2] / voxel))
+        h = ((a * 73856093) ^ (b * 19349663) ^ (c * 83492791)) & mask
+        while used[h] and not (kx[h] == a and ky[h] == b and kz[h] == c):
+            h = (h + 1) & mask
+        if not used[h]:
+            used[h] = True
+            kx[h], ky[h], kz[h] = a, b, c
+            out[count] = i
+            count += 1
+    return out[:count]
 
 
 @njit(cache=True, nogil=True)
