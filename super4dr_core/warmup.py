@@ -35,6 +35,7 @@ def _odometry() -> None:
                  1.0, 1, 0.01, 3)
     _kernels.farthest_points(pts, 8, 0)  # the learned estimator's sampling and neighbour search
     _kernels.knn_grid(pts[None, :8], pts[None], 4)
+    _kernels.knn_brute(pts[None, :8], pts[None], 4)  # its reference: every kernel of the set is cached
     _kernels.dbscan(pts, 3.0, 3)  # its cluster labels
     for dtype in (np.float32, np.float64):  # the point budget's voxels, on scans of either precision
         _kernels.voxel_first(pts.astype(dtype), dtype(0.5))
