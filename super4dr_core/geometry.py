@@ -58,10 +58,15 @@ def orthonormalized(T: np.ndarray) -> np.ndarray:
     return out
 
 
+def _axis_sin_cos(R: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """2 sin(theta) times the rotation axis (the skew part of R), sin(theta) and cos(theta)."""
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    return w, 0.5 * float(np.sqrt(w @ w)), 0.5 * (float(np.trace(R)) - 1.0)
+
+
 def rotation_angle_rad(R: np.ndarray) -> float:
     """Geodesic angle of a rotation matrix; atan2 keeps it accurate near 0, where arccos is not."""
-    sin = 0.5 * np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    cos = (np.trace(R) - 1.0) / 2.0
+    _, sin, cos = _axis_sin_cos(R)
     return float(np.arctan2(sin, cos))
 
 
@@ -110,9 +115,7 @@ def so3_exp(rotvec: np.ndarray) -> np.ndarray:
 def so3_log(R: np.ndarray) -> np.ndarray:
     """Rotation vector (3,) of a rotation matrix, the inverse of `so3_exp` (angles up to pi); within a few
     degrees of pi, where the closed form loses precision, scipy's `Rotation.as_rotvec`."""
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])  # 2 sin(theta) axis
-    sin = 0.5 * float(np.sqrt(w @ w))
-    cos = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
+    w, sin, cos = _axis_sin_cos(R)
     if cos < -0.999:
         return Rotation.from_matrix(R).as_rotvec()
     theta = float(np.arctan2(sin, cos))

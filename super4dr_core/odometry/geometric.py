@@ -35,7 +35,7 @@ VOXEL_LADDER_M = (0.05, 0.075, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5, 0.75, 1.0, 1.5, 2.
 
 def voxel_subsample(xyz: np.ndarray, voxel_m: float, backend: Literal["numba", "numpy"] = "numba") -> np.ndarray:
     """Indices (sorted) of one point per occupied voxel of edge voxel_m: the first in input order (KISS-ICP).
-    backend "numba" (a hash of the voxel keys, 0.1 ms for 5,000 points) or "numpy" (`np.unique` over packed keys,
+    backend "numba" (a hash of the voxel keys, 0.04 ms for 5,000 points) or "numpy" (`np.unique` over packed keys,
     the reference: the same indices)."""
     if backend == "numba":
         from super4dr_core.odometry._kernels import voxel_first  # deferred: numba kernels
