@@ -37,6 +37,8 @@ def _odometry() -> None:
     _kernels.knn_grid(pts[None, :8], pts[None], 4)
     _kernels.knn_brute(pts[None, :8], pts[None], 4)  # its reference: every kernel of the set is cached
     _kernels.dbscan(pts, 3.0, 3)  # its cluster labels
+    cols = np.ascontiguousarray(pts.T)  # the Doppler ego velocity's RANSAC and refinement
+    _kernels.doppler_fit(cols, cols[0].copy(), pts[:9].reshape(3, 3, 3), pts[:3], 0.5, 1)
     for dtype in (np.float32, np.float64):  # the point budget's voxels, on scans of either precision
         _kernels.voxel_first(pts.astype(dtype), dtype(0.5))
 

@@ -77,3 +77,38 @@ def test_planar_scans_give_the_in_plane_velocity():
     assert est.valid, est.reason
     assert np.linalg.norm(est.velocity_mps - v) < 0.05 and est.velocity_mps[2] == 0.0
     assert not est.inliers[:20].any() and est.covariance[2, 2] >= 1e5 and est.covariance[0, 0] < 1e-2
+
+
+def _same_estimates(xyz, rrv, config=None):
+    a = estimate_ego_velocity(xyz, rrv, config)  # the numba kernel, the default
+    b = estimate_ego_velocity(xyz, rrv, config, backend="numpy")
+    np.testing.assert_allclose(a.velocity_mps, b.velocity_mps, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.covariance, b.covariance, rtol=1e-9, atol=1e-12)
+    assert np.array_equal(a.inliers, b.inliers) and (a.valid, a.reason) == (b.valid, b.reason)
+    return a
+
+
+def test_doppler_kernel_equals_the_numpy_reference(vod_example):
+    """`_kernels.doppler_fit` (RANSAC scoring and Huber refinement) against its numpy reference: real VoD frames,
+    simulated dense scans with movers (thinned to the scored 2,000 points), a planar radar, and scans where no
+    minimal set is solvable or the refinement's normal equations are singular (its least-squares fallback)."""
+    from super4dr_core.config import from_dict
+    from super4dr_core.sim.config import SimConfig
+    from super4dr_core.sim.simulator import Simulator
+
+    for _, raw in _vod_frames(vod_example):
+        assert _same_estimates(raw[:, :3].astype(np.float64), raw[:, 4]).valid
+    sim = Simulator(from_dict(SimConfig, {"scene": "street", "seconds": 1.0, "radar": {"points_per_scan": 5000}}))
+    for k in range(0, len(sim.radar_times), 4):
+        s = sim.radar_scan(k).scan
+        assert len(s.xyz) > 2000 and _same_estimates(s.xyz, s.rrv).valid
+    rng = np.random.default_rng(3)
+    az = rng.uniform(-1.2, 1.2, 300)
+    xyz = np.stack([np.cos(az), np.sin(az), np.zeros_like(az)], 1) * rng.uniform(3, 80, (300, 1))
+    rrv = -(xyz / np.linalg.norm(xyz, axis=1, keepdims=True)) @ np.array([8.0, 1.0, 0.0]) + rng.normal(0, 0.05, 300)
+    assert _same_estimates(xyz, rrv).velocity_mps[2] == 0.0  # planar: 2 x 2 minimal sets
+    line = np.outer(rng.uniform(5, 50, 40), [1.0, 0.5, 0.2])  # every point in one direction: nothing solvable
+    assert not _same_estimates(line, rng.normal(-3.0, 0.05, 40)).valid
+    xyz = rng.uniform(5, 30, (60, 3))
+    xyz[:, 2] = xyz[:, 1]  # directions in one plane through the sensor: a singular 3 x 3 refinement
+    assert not _same_estimates(xyz, rng.normal(0.0, 0.05, 60), DopplerConfig(min_inlier_ratio=0.1)).valid

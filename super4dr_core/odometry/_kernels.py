@@ -3,7 +3,8 @@
 Each has a plain numpy/scipy reference elsewhere that the tests compare it with: `grid_query` with
 nn_grid.query_reference (cKDTree), `icp` with geometric.register_points(..., backend="python"), `dbscan` with
 scans.dbscan_labels(..., backend="scipy") (and scikit-learn's DBSCAN), `knn_grid` with `knn_brute` (and
-torch's cdist + topk), `voxel_first` with geometric.voxel_subsample(..., backend="numpy").
+torch's cdist + topk), `voxel_first` with geometric.voxel_subsample(..., backend="numpy"), `doppler_fit` with
+doppler.estimate_ego_velocity(..., backend="numpy").
 """
 
 import numpy as np
@@ -405,3 +406,110 @@ def dbscan(points, eps, min_samples):
                         top += 1
         cluster += 1
     return labels
+
+
+@njit(cache=True, nogil=True)
+def _residual_columns(At, v):
+    """The columns of At (d, N), d = 2 or 3, and v's entries, padded to three (zeros)."""
+    zero = np.zeros(At.shape[1])
+    a2 = At[2] if At.shape[0] == 3 else zero
+    v2 = v[2] if At.shape[0] == 3 else 0.0
+    return At[0], At[1], a2, v[0], v[1], v2
+
+
+@njit(cache=True, nogil=True)
+def _count_agreeing(At, b, v, threshold):
+    """How many rows of A (given as its columns At) have |A v - b| < threshold (a loop the compiler vectorizes)."""
+    a0, a1, a2, v0, v1, v2 = _residual_columns(At, v)
+    count = 0
+    for i in range(b.shape[0]):
+        count += abs(a0[i] * v0 + a1[i] * v1 + a2[i] * v2 - b[i]) < threshold
+    return count
+
+
+@njit(cache=True, nogil=True)
+def _agreeing(At, b, v, threshold):
+    """|A v - b| < threshold per row, and how many."""
+    a0, a1, a2, v0, v1, v2 = _residual_columns(At, v)
+    agree = np.empty(b.shape[0], np.bool_)
+    for i in range(b.shape[0]):
+        agree[i] = abs(a0[i] * v0 + a1[i] * v1 + a2[i] * v2 - b[i]) < threshold
+    return agree, int(np.count_nonzero(agree))
+
+
+@njit(cache=True, nogil=True)
+def _det(M, d):
+    """Determinant of the leading d x d block of M, d = 2 or 3 (by cofactors)."""
+    if d == 2:
+        return M[0, 0] * M[1, 1] - M[0, 1] * M[1, 0]
+    return (M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1]) - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
+            + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]))
+
+
+@njit(cache=True, nogil=True)
+def _solve(M, y, d, det):
+    """x with M x = y for a d x d M (d = 2 or 3) of determinant `det` != 0 (Cramer's rule)."""
+    x = np.empty(d)
+    C = np.empty((d, d))
+    for k in range(d):
+        for r in range(d):
+            for c in range(d):
+                C[r, c] = y[r] if c == k else M[r, c]
+        x[k] = _det(C, d) / det
+    return x
+
+
+@njit(cache=True, nogil=True)
+def doppler_fit(At, b, As, bs, threshold, refinements):
+    """The Doppler ego velocity's RANSAC and Huber refinement (doppler.estimate_ego_velocity; its numpy code,
+    `_fit_numpy`, is the reference): the minimal sets As (H, d, d), bs (H, d), d = 2 or 3, solved and scored
+    against the rows of A, given as its columns At (d, N), and b (N,) (the first best; sets with |det| < 1e-6
+    skipped; a least-squares fit to every row when none is solvable), then `refinements` iteratively reweighted
+    least squares (Huber at threshold / 2) on the agreeing rows, by their normal equations (numpy's least squares
+    where those are near singular). Returns the velocity (d,) and the mask of the rows that agree with it."""
+    d, n = At.shape
+    v = np.zeros(d)
+    best = -1
+    for k in range(As.shape[0]):
+        det = _det(As[k], d)
+        if abs(det) < 1e-6:
+            continue
+        x = _solve(As[k], bs[k], d, det)
+        count = _count_agreeing(At, b, x, threshold)
+        if count > best:
+            best = count
+            v[:] = x
+    eps = np.finfo(np.float64).eps
+    if best < 0:
+        v = np.linalg.lstsq(np.ascontiguousarray(At.T), b, eps * max(n, d))[0]  # numpy's default cutoff
+    agree, count = _agreeing(At, b, v, threshold)
+    scale = threshold / 2
+    N = np.empty((d, d))
+    g = np.empty(d)
+    w = np.empty(n)
+    for _ in range(refinements):
+        if count < d:
+            break
+        a0, a1, a2, v0, v1, v2 = _residual_columns(At, v)
+        for i in range(n):
+            r = abs(a0[i] * v0 + a1[i] * v1 + a2[i] * v2 - b[i])
+            w[i] = 0.0 if not agree[i] else 1.0 if r <= scale else scale / max(r, 1e-12)
+        for c in range(d):
+            g[c] = np.sum(w * At[c] * b)
+            for e in range(c, d):
+                N[c, e] = N[e, c] = np.sum(w * At[c] * At[e])
+        det = _det(N, d)
+        trace = 0.0
+        for c in range(d):
+            trace += N[c, c]
+        if det > 1e-9 * trace ** d:  # well conditioned (the normal matrix is positive semi-definite)
+            v = _solve(N, g, d, det)
+        else:
+            keep = np.flatnonzero(agree)
+            sw = np.sqrt(w[keep])
+            Aw = np.empty((keep.shape[0], d))
+            for c in range(d):
+                Aw[:, c] = At[c][keep] * sw
+            v = np.linalg.lstsq(Aw, b[keep] * sw, eps * max(keep.shape[0], d))[0]
+        agree, count = _agreeing(At, b, v, threshold)
+    return v, agree

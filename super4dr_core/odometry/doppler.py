@@ -13,6 +13,7 @@ import numpy as np
 from super4dr_core.odometry.config import DopplerConfig
 
 RANSAC_SCORE_POINTS = 2000
+IRLS_STEPS = 5  # Huber reweightings after RANSAC
 
 
 @dataclass
@@ -36,12 +37,15 @@ def is_planar(xyz: np.ndarray) -> bool:
     return bool(np.all(np.abs(xyz[:, 2]) < 1e-6 * np.linalg.norm(xyz, axis=1)))
 
 
-def estimate_ego_velocity(xyz: np.ndarray, rrv: np.ndarray, config: DopplerConfig | None = None) -> EgoVelocity:
+def estimate_ego_velocity(xyz: np.ndarray, rrv: np.ndarray, config: DopplerConfig | None = None, *,
+                          backend: str = "numba") -> EgoVelocity:
     """RANSAC (minimal sets of 3 points, 2 for a planar radar) + iteratively reweighted (Huber) least squares
     on the inliers.
 
     xyz: (N, 3) points in the sensor frame; rrv: (N,) radial velocities. Deterministic for a given config.seed.
     Scans without elevation (2-D radars such as RadarScenes': every z = 0) give v_z = 0 with a variance of 1e6.
+    `backend`: "numba" (`_kernels.doppler_fit`, the default: 0.6 against 2.5 ms on a 5,000-point scan) or
+    "numpy" (its reference).
     """
     cfg = config or DopplerConfig()
     xyz = np.asarray(xyz, dtype=np.float64)
@@ -49,9 +53,8 @@ def estimate_ego_velocity(xyz: np.ndarray, rrv: np.ndarray, config: DopplerConfi
     n = xyz.shape[0]
     rng_m = np.linalg.norm(xyz, axis=1)
     ok = rng_m > 1e-3
-    U = np.zeros_like(xyz)
-    U[ok] = xyz[ok] / rng_m[ok, None]
-    planar = is_planar(xyz[ok])
+    U = xyz / np.where(ok, rng_m, np.inf)[:, None]  # unit directions, zero for points at the origin
+    planar = bool(np.all((np.abs(xyz[:, 2]) < 1e-6 * rng_m) | ~ok))  # is_planar of the points in range
     dims = 2 if planar else 3
     A, b = -U[:, :dims], rrv
     if np.count_nonzero(ok) < max(cfg.min_inliers, dims):
@@ -66,23 +69,15 @@ def estimate_ego_velocity(xyz: np.ndarray, rrv: np.ndarray, config: DopplerConfi
     # one draw per minimal set, in the order a loop over them would draw (the same hypotheses for a given seed)
     samples = np.array([rng.choice(idx_ok, size=dims, replace=False) for _ in range(cfg.ransac_iterations)])
     As = A[samples]  # (iterations, dims, dims)
-    solvable = np.abs(np.linalg.det(As)) >= 1e-6
-    if solvable.any():
-        V = np.linalg.solve(As[solvable], b[samples[solvable]][..., None])[..., 0]  # (hypotheses, dims)
-        counts = np.count_nonzero(np.abs(A_fit @ V.T - b_fit[:, None]) < cfg.inlier_threshold_mps, axis=0)
-        v = V[int(np.argmax(counts))]  # the first of the best
+    if backend == "numba":
+        from super4dr_core.odometry import _kernels  # deferred: numba compiles (or loads) on first use
+
+        v, agree = _kernels.doppler_fit(np.ascontiguousarray(A_fit.T), b_fit, As, b[samples], cfg.inlier_threshold_mps,
+                                        IRLS_STEPS)
+    elif backend == "numpy":
+        v, agree = _fit_numpy(A_fit, b_fit, As, b[samples], cfg.inlier_threshold_mps, dims)
     else:
-        v, *_ = np.linalg.lstsq(A_fit, b_fit, rcond=None)
-    agree = np.abs(A_fit @ v - b_fit) < cfg.inlier_threshold_mps
-    for _ in range(5):
-        if np.count_nonzero(agree) < dims:
-            break
-        r = A_fit[agree] @ v - b_fit[agree]
-        scale = cfg.inlier_threshold_mps / 2
-        w = np.where(np.abs(r) <= scale, 1.0, scale / np.maximum(np.abs(r), 1e-12))
-        sw = np.sqrt(w)
-        v, *_ = np.linalg.lstsq(A_fit[agree] * sw[:, None], b_fit[agree] * sw, rcond=None)
-        agree = np.abs(A_fit @ v - b_fit) < cfg.inlier_threshold_mps
+        raise ValueError(f"backend must be 'numba' or 'numpy', got '{backend}'")
     inliers = ok & (np.abs(A @ v - b) < cfg.inlier_threshold_mps)
     n_in, n_fit = int(np.count_nonzero(inliers)), int(np.count_nonzero(agree))
     rms = float(np.sqrt(np.mean((A_fit[agree] @ v - b_fit[agree]) ** 2))) if n_fit else np.inf
@@ -109,6 +104,30 @@ def estimate_ego_velocity(xyz: np.ndarray, rrv: np.ndarray, config: DopplerConfi
     if planar:
         v = np.append(v, 0.0)
     return EgoVelocity(v, inliers, rms, reason == "", reason, cov)
+
+
+def _fit_numpy(A_fit: np.ndarray, b_fit: np.ndarray, As: np.ndarray, bs: np.ndarray, threshold: float, dims: int
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """`_kernels.doppler_fit` in numpy (its reference): the minimal sets solved and scored all at once, then the
+    Huber refinement on the agreeing points; the velocity and which of the fitted points agree with it."""
+    solvable = np.abs(np.linalg.det(As)) >= 1e-6
+    if solvable.any():
+        V = np.linalg.solve(As[solvable], bs[solvable][..., None])[..., 0]  # (hypotheses, dims)
+        counts = np.count_nonzero(np.abs(A_fit @ V.T - b_fit[:, None]) < threshold, axis=0)
+        v = V[int(np.argmax(counts))]  # the first of the best
+    else:
+        v, *_ = np.linalg.lstsq(A_fit, b_fit, rcond=None)
+    agree = np.abs(A_fit @ v - b_fit) < threshold
+    for _ in range(IRLS_STEPS):
+        if np.count_nonzero(agree) < dims:
+            break
+        r = A_fit[agree] @ v - b_fit[agree]
+        scale = threshold / 2
+        w = np.where(np.abs(r) <= scale, 1.0, scale / np.maximum(np.abs(r), 1e-12))
+        sw = np.sqrt(w)
+        v, *_ = np.linalg.lstsq(A_fit[agree] * sw[:, None], b_fit[agree] * sw, rcond=None)
+        agree = np.abs(A_fit @ v - b_fit) < threshold
+    return v, agree
 
 
 def dynamic_mask(xyz: np.ndarray, rrv: np.ndarray, velocity_mps: np.ndarray, threshold_mps: float) -> np.ndarray:
