@@ -98,19 +98,27 @@ def _kabsch(src, dst, w, n):
     wsum = 0.0
     mu_s = np.zeros(3)
     mu_d = np.zeros(3)
-    for i in range(n):
+    for i in range(n):  # scalar loops: no temporary arrays per point
         wsum += w[i]
-        mu_s += w[i] * src[i]
-        mu_d += w[i] * dst[i]
+        for r in range(3):
+            mu_s[r] += w[i] * src[i, r]
+            mu_d[r] += w[i] * dst[i, r]
     mu_s /= wsum
     mu_d /= wsum
     H = np.zeros((3, 3))
     for i in range(n):
-        a = src[i] - mu_s
-        b = dst[i] - mu_d
-        for r in range(3):
-            for c in range(3):
-                H[r, c] += w[i] * a[r] * b[c]
+        a0, a1, a2 = src[i, 0] - mu_s[0], src[i, 1] - mu_s[1], src[i, 2] - mu_s[2]
+        b0, b1, b2 = dst[i, 0] - mu_d[0], dst[i, 1] - mu_d[1], dst[i, 2] - mu_d[2]
+        wa0, wa1, wa2 = w[i] * a0, w[i] * a1, w[i] * a2
+        H[0, 0] += wa0 * b0
+        H[0, 1] += wa0 * b1
+        H[0, 2] += wa0 * b2
+        H[1, 0] += wa1 * b0
+        H[1, 1] += wa1 * b1
+        H[1, 2] += wa1 * b2
+        H[2, 0] += wa2 * b0
+        H[2, 1] += wa2 * b1
+        H[2, 2] += wa2 * b2
     U, _, Vt = np.linalg.svd(H)
     D = np.eye(3)
     if np.linalg.det(Vt.T @ U.T) < 0:
@@ -145,8 +153,9 @@ def icp(source, sorted_pts, start, origin, cell, dims, T_init, threshold, max_it
         wsum = 0.0
         for i in range(n):
             if j[i] >= 0:
-                src[count] = moved[i]
-                dst[count] = sorted_pts[j[i]]
+                for r in range(3):
+                    src[count, r] = moved[i, r]
+                    dst[count, r] = sorted_pts[j[i], r]
                 w[count] = (threshold - d[i]) / threshold  # paper Eq. 12 with d_max = threshold
                 se += w[count] * d[i] * d[i]
                 wsum += w[count]
