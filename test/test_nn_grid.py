@@ -104,3 +104,27 @@ def test_local_map_background_grid_equals_the_synchronous_one():
         lazy.add(points)
     np.testing.assert_array_equal(eager.points, lazy.points)
     assert len(eager.points) == sum(len(s.xyz) for s in scans[22:30])
+
+
+def test_local_map_window_is_the_last_scans_in_order(vod_bag):
+    """The window buffer (scans copied in once, the oldest leaving by the slice's start, compactions into a new
+    buffer) holds exactly the last max_scans scans in order, on real VoD scans of varying size; a view taken
+    earlier keeps its points through later adds (a background grid build may still read it)."""
+    from super4dr_core.io.bags import BagReader
+    from super4dr_core.odometry.geometric import LocalMap
+
+    with BagReader(vod_bag) as bag:
+        scans = [s.xyz.astype(np.float64) for _, s in zip(range(120), bag.radar_scans("/radar/points"))]
+    local_map = LocalMap(25)
+    buffers = set()
+    for k, xyz in enumerate(scans):
+        before = local_map.points
+        kept = before.copy()
+        local_map.add(xyz, radius_hint_m=1.0 if k % 2 else 0.0)
+        buffers.add(id(local_map._buffer))
+        np.testing.assert_array_equal(before, kept)
+        np.testing.assert_array_equal(local_map.points, np.concatenate(scans[max(0, k - 24):k + 1]))
+        assert len(local_map) == min(k + 1, 25) and not local_map.points.flags.writeable
+    assert len(buffers) > 2  # it compacted several times
+    local_map.clear()
+    assert len(local_map) == 0 and local_map.points.shape == (0, 3)

@@ -206,6 +206,9 @@ class AdaptiveThreshold:
 class LocalMap:
     """The last `max_scans` registered scans in the odom frame, searchable by fixed-radius nearest neighbour.
 
+    The points are kept in one buffer, the window a contiguous slice of it in scan order: a scan is copied in once
+    (no concatenation of the window per scan: 0.8 ms at 120k points), the oldest leave by moving the slice's start,
+    and a full buffer is compacted into a new one (earlier slices stay valid for whoever still reads them).
     The voxel grid over them is rebuilt after each added scan (O(points): about 7 ms at 200k points, the window
     of 5,000-point scans). With `add(..., radius_hint_m=r)` the points are sorted into it on a worker thread (a
     numba kernel that releases the GIL), off the critical path: while the node publishes and waits for the next
@@ -213,26 +216,41 @@ class LocalMap:
     """
 
     def __init__(self, max_scans: int) -> None:
-        self.scans: deque[np.ndarray] = deque(maxlen=max_scans)
-        self._points: np.ndarray | None = None
+        self.max_scans = int(max_scans)
+        self._sizes: deque[int] = deque()  # points of each scan in the window, oldest first
+        self._buffer = np.zeros((0, 3))
+        self._start = self._end = 0  # the window: _buffer[_start:_end]
         self._grid: VoxelGrid | None = None
         self._pending: Future | None = None
 
     def __len__(self) -> int:
-        return len(self.scans)
+        return len(self._sizes)
 
     def clear(self) -> None:
-        self.scans.clear()
-        self._points, self._grid, self._pending = None, None, None
+        self._sizes.clear()
+        self._buffer = np.zeros((0, 3))
+        self._start = self._end = 0
+        self._grid, self._pending = None, None
 
     def add(self, points_odom: np.ndarray, radius_hint_m: float = 0.0) -> None:
         """Append a scan (the oldest leaves past max_scans); radius_hint_m > 0: build the grid for searches up to
         that radius in the background now."""
-        self.scans.append(np.asarray(points_odom, dtype=np.float64))
-        self._points, self._grid, self._pending = None, None, None
+        pts = np.asarray(points_odom, dtype=np.float64).reshape(-1, 3)
+        # a background build may still read the window: nothing below writes into it (the new scan goes after
+        # its end, a compaction into a new buffer)
+        if len(self._sizes) == self.max_scans:
+            self._start += self._sizes.popleft()
+        if self._end + len(pts) > len(self._buffer):  # compact into a new buffer with room for twice the window
+            live = self._buffer[self._start:self._end]
+            buffer = np.empty((max(2 * (len(live) + len(pts)), 1024), 3))
+            buffer[:len(live)] = live
+            self._buffer, self._start, self._end = buffer, 0, len(live)
+        self._buffer[self._end:self._end + len(pts)] = pts
+        self._end += len(pts)
+        self._sizes.append(len(pts))
+        self._grid, self._pending = None, None
         if radius_hint_m > 0:
-            self._points = np.concatenate(list(self.scans))
-            self._pending = _builder().submit(build_grid_async(self._points, radius_hint_m))
+            self._pending = _builder().submit(build_grid_async(self.points, radius_hint_m))
 
     def _collect(self) -> None:
         if self._pending is not None:
@@ -241,10 +259,10 @@ class LocalMap:
 
     @property
     def points(self) -> np.ndarray:
-        self._collect()
-        if self._points is None:
-            self._points = np.concatenate(list(self.scans)) if self.scans else np.zeros((0, 3))
-        return self._points
+        """The window's points (M, 3), oldest scan first (a read-only view)."""
+        view = self._buffer[self._start:self._end]
+        view.flags.writeable = False
+        return view
 
     def grid(self, radius_m: float) -> VoxelGrid:
         """The voxel grid over the window, usable for searches up to radius_m."""
