@@ -420,10 +420,9 @@ def dbscan(points, eps, min_samples):
 @njit(cache=True, nogil=True)
 def _residual_columns(At, v):
     """The columns of At (d, N), d = 2 or 3, and v's entries, padded to three (zeros)."""
-    zero = np.zeros(At.shape[1])
-    a2 = At[2] if At.shape[0] == 3 else zero
-    v2 = v[2] if At.shape[0] == 3 else 0.0
-    return At[0], At[1], a2, v[0], v[1], v2
+    if At.shape[0] == 3:
+        return At[0], At[1], At[2], v[0], v[1], v[2]
+    return At[0], At[1], np.zeros(At.shape[1]), v[0], v[1], 0.0
 
 
 @njit(cache=True, nogil=True)

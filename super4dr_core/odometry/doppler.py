@@ -29,12 +29,14 @@ class EgoVelocity:
     covariance: np.ndarray = field(default_factory=lambda: np.eye(3) * 1e6)
 
 
-def is_planar(xyz: np.ndarray) -> bool:
+def is_planar(xyz: np.ndarray, range_m: np.ndarray | None = None) -> bool:
     """Whether a scan has no elevation (a 2-D radar: every z = 0; |z| < 1e-6 of the range): its v_z is
     unobservable (the velocity is solved in the sensor's x-y plane) and its registration uses the planar
-    threshold floor."""
+    threshold floor. `range_m`: the points' ranges, where the caller has them."""
     xyz = np.asarray(xyz)
-    return bool(np.all(np.abs(xyz[:, 2]) < 1e-6 * np.linalg.norm(xyz, axis=1)))
+    if range_m is None:
+        range_m = np.linalg.norm(xyz, axis=1)
+    return bool(np.all(np.abs(xyz[:, 2]) < 1e-6 * range_m))
 
 
 def estimate_ego_velocity(xyz: np.ndarray, rrv: np.ndarray, config: DopplerConfig | None = None, *,
@@ -44,8 +46,8 @@ def estimate_ego_velocity(xyz: np.ndarray, rrv: np.ndarray, config: DopplerConfi
 
     xyz: (N, 3) points in the sensor frame; rrv: (N,) radial velocities. Deterministic for a given config.seed.
     Scans without elevation (2-D radars such as RadarScenes': every z = 0) give v_z = 0 with a variance of 1e6.
-    `backend`: "numba" (`_kernels.doppler_fit`, the default: 0.6 against 2.5 ms on a 5,000-point scan) or
-    "numpy" (its reference).
+    `backend`: "numba" (`_kernels.doppler_fit`, the default: the whole call 0.89 against 1.88 ms on a 5,000-point
+    scan, measured against the numpy code before it) or "numpy" (its reference).
     """
     cfg = config or DopplerConfig()
     xyz = np.asarray(xyz, dtype=np.float64)
@@ -54,7 +56,7 @@ def estimate_ego_velocity(xyz: np.ndarray, rrv: np.ndarray, config: DopplerConfi
     rng_m = np.linalg.norm(xyz, axis=1)
     ok = rng_m > 1e-3
     U = xyz / np.where(ok, rng_m, np.inf)[:, None]  # unit directions, zero for points at the origin
-    planar = bool(np.all((np.abs(xyz[:, 2]) < 1e-6 * rng_m) | ~ok))  # is_planar of the points in range
+    planar = is_planar(xyz[ok], rng_m[ok])
     dims = 2 if planar else 3
     A, b = -U[:, :dims], rrv
     if np.count_nonzero(ok) < max(cfg.min_inliers, dims):
