@@ -15,7 +15,8 @@ from super4dr_core.pipeline import PipelineConfig
 
 @dataclass
 class InputConfig:
-    # sensor_data: best effort, depth 5 (the usual for sensor drivers); reliable: reliable, depth 100
+    # sensor_data: best effort (depth 5, the sensor drivers' usual; odom_node: depth 1, the newest scan); reliable:
+    # reliable, keep all (every scan in order, however far behind)
     qos: Literal["sensor_data", "reliable"] = "sensor_data"
     # several radars: one PointCloud2 topic each (empty: the one radar on `radar/points`, at extrinsics.base_radar)
     topics: list[str] = field(default_factory=list)
@@ -43,7 +44,7 @@ class OdomNodeConfig(PipelineConfig):
 
 @dataclass
 class MapNodeInputConfig:
-    qos: Literal["sensor_data", "reliable"] = "sensor_data"  # sensor_data: best effort, depth 5; reliable: depth 100
+    qos: Literal["sensor_data", "reliable"] = "sensor_data"  # sensor_data: best effort, depth 5; reliable: keep all
     image_transport: Literal["raw", "compressed", "both"] = "both"  # camera/image_raw and/or .../compressed
 
 

@@ -15,9 +15,10 @@ from super4dr_ros.params import wants_help
 
 def input_qos(kind: str, latest_only: bool = False) -> QoSProfile:
     """`sensor_data`: best effort, depth 5 (the sensor drivers' usual), depth 1 with `latest_only` (a node that
-    falls behind gets the newest message, not a queue); `reliable`: reliable, depth 100 (replay: nothing lost)."""
+    falls behind gets the newest message, not a queue); `reliable`: reliable, keep all (replay: nothing lost however
+    far the node falls behind; a keep-last reader overwrites its oldest unread samples, reliable or not)."""
     if kind == "reliable":
-        return QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+        return QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
     if latest_only:
         return QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST,
                           durability=qos_profile_sensor_data.durability)

@@ -207,3 +207,43 @@ def test_best_effort_input_takes_the_newest_scan_and_counts_the_skipped(tmp_path
     received, skipped = received - received0, skipped - skipped0
     assert skipped > 0 and received + skipped == len(msgs) - 1, (received, skipped)
     assert "falling behind" in (tmp_path / "node.log").read_text()
+
+
+def test_reliable_input_answers_every_scan_after_a_stall_longer_than_the_queue(tmp_path, ros_probe):
+    """input.qos reliable is lossless however far the node falls behind: 150 scans sent while the node is
+    stopped (SIGSTOP: a stall of any cause) are all answered, in order, once it runs again, and none is counted
+    as skipped. (A reliable KEEP_LAST 100 reader dropped the oldest beyond 100: a make demo lost 3 of 450.)"""
+    import os
+    import signal
+
+    from diagnostic_msgs.msg import DiagnosticArray
+    from nav_msgs.msg import Odometry
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import PointCloud2
+
+    scans, _ = synthetic.scans(150, with_rrv=True)
+    odoms = ros_probe.record(Odometry, "/odom")
+    diags = ros_probe.record(DiagnosticArray, "/diagnostics")
+    node = _node(tmp_path, "input.qos:=reliable")
+    # what the replay uses: reliable, keep all (the publisher holds every scan until the node acknowledges it)
+    pub = ros_probe.node.create_publisher(PointCloud2, "/radar/points", QoSProfile(
+        depth=1, history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE))
+    try:
+        assert ros_probe.spin_until(lambda: pub.get_subscription_count() > 0, 20)
+        os.kill(node.pid, signal.SIGSTOP)
+        try:
+            for s in scans:
+                pub.publish(scan_to_pointcloud2(s))
+            ros_probe.spin_until(lambda: False, 1.0)
+        finally:
+            os.kill(node.pid, signal.SIGCONT)
+        assert ros_probe.spin_until(lambda: len(odoms) >= len(scans), 60), f"{len(odoms)} of {len(scans)} answered"
+        ros_probe.spin_until(lambda: False, 2.5)  # the next once-a-second report
+    finally:
+        stop(node)
+    stamps = [o.header.stamp.sec * 10**9 + o.header.stamp.nanosec for o in odoms]
+    assert stamps == [s.stamp_ns for s in scans]
+    reports = [{kv.key: kv.value for kv in d.status[0].values} for d in diags
+               if d.status and d.status[0].name.endswith("radar input")]
+    assert reports and reports[-1]["skipped"] == "0" and reports[-1]["received"] == str(len(scans)), reports[-1:]
+    assert "falling behind" not in (tmp_path / "node.log").read_text()
