@@ -4,16 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from proc_helpers import exe, run, start, start_node, stop
 
-from super4dr_core.sim import simple_world as synthetic
 from msg_adapters import RosbagsFactory, scan_to_pointcloud2
 from msg_adapters.builders import odometry_to_pose
-from proc_helpers import exe, run, start, start_node, stop
 from super4dr_core.eval.trajectory import evaluate_odometry
 from super4dr_core.geometry import invert
 from super4dr_core.io.bags import BagReader, BagWriter
-from super4dr_core.io.trajectory_files import read_tum
 from super4dr_core.io.ply import read_points_ply
+from super4dr_core.io.trajectory_files import read_tum
+from super4dr_core.sim import simple_world as synthetic
 from super4dr_core.types import RadarScan, Trajectory
 
 pytestmark = pytest.mark.timeout(240)
