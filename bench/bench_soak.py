@@ -197,6 +197,7 @@ def soak(args: argparse.Namespace) -> dict:
     latency_ms: list[float] = []
     odoms: list = []
     map_points = [0]
+    heap_trims = [0, None]  # odom_node's malloc_trim calls (once a second) and the longest (ms)
     spool_status: dict[str, str] = {}
     rss: list[tuple[float, float, float]] = []  # (s since the first scan, odom_node MB, map_optimizer_node MB)
 
@@ -216,6 +217,8 @@ def soak(args: argparse.Namespace) -> dict:
             values = {kv.key: kv.value for kv in st.values}
             if "max_ms_per_scan" in values and int(values.get("scans_last_s", "0")):
                 node_ms.append((float(values["max_ms_to_odom"]), float(values["max_ms_per_scan"])))
+            if "heap_trims" in values:
+                heap_trims[:] = [int(values["heap_trims"]), float(values["heap_trim_max_ms"])]
 
     def on_status(msg) -> None:
         spool_status.update({kv.key: kv.value for kv in msg.status[0].values})
@@ -311,7 +314,8 @@ def soak(args: argparse.Namespace) -> dict:
                    for name, col in (("odom_node", 1), ("map_optimizer_node", 2))},
         "node_ms": {"to_odom_max": max((m[0] for m in node_ms), default=None),
                     "per_scan_max": max((m[1] for m in node_ms), default=None),
-                    "to_odom_p50_of_1s_max": float(np.median([m[0] for m in node_ms])) if node_ms else None},
+                    "to_odom_p50_of_1s_max": float(np.median([m[0] for m in node_ms])) if node_ms else None,
+                    "heap_trims": heap_trims[0], "heap_trim_max": heap_trims[1]},
         "cpu_percent": {k: 100.0 * v / wall for k, v in cpu.items()},
         "map_points": map_points[0],
         "spool": {"bytes_on_disk": dir_bytes(work / "spool"), "max_bytes": int(args.spool_max_mb * 1e6),
@@ -350,7 +354,8 @@ def main(argv: list[str] | None = None) -> int:
               f"(growth {m['growth']:+.0f} MB), max {m['max']:.0f} MB")
     nm = r["node_ms"]
     print(f"  odom_node's own time per scan (/diagnostics): to /odom at most {nm['to_odom_max']:.1f} ms (median of "
-          f"the per-second maxima {nm['to_odom_p50_of_1s_max']:.1f}), all work at most {nm['per_scan_max']:.1f} ms")
+          f"the per-second maxima {nm['to_odom_p50_of_1s_max']:.1f}), all work at most {nm['per_scan_max']:.1f} ms"
+          + ("" if nm["heap_trim_max"] is None else f"; heap trim (1/s) at most {nm['heap_trim_max']:.1f} ms"))
     print("  CPU: " + ", ".join(f"{k} {v:.0f} %" for k, v in r["cpu_percent"].items()))
     print(f"  odometry map {r['map_points']} points; spool {sp['bytes_on_disk'] / 1e6:.0f} MB on disk (bound "
           f"{sp['max_bytes'] / 1e6:.0f} MB, {sp['dropped_scans']} scans dropped); drift t_rel "

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -51,6 +54,50 @@ class SkipCounter:
         gap = seq - last - 1 if last is not None and seq > last else 0
         self.skipped += gap
         return gap
+
+
+class HeapTrimmer:
+    """Hands the C heap's free pages back to the system (glibc's `malloc_trim`) at most once per `period_s`.
+
+    A node's per-scan arrays of 0.1-5 MB come from glibc's heap once its dynamic mmap threshold has risen past
+    them (it does after the first large array is freed), and the freed holes between live blocks stay resident:
+    in a 3-minute soak of 5,000-point scans odom_node's [heap] swung between 180 and 201 MB and its RSS crept
+    up by 13 MB (+27 to +57 MB in 10 minutes). Trimming once a second keeps the speed of the heap (a fixed mmap
+    threshold of 64 kB held the heap at 122 MB but put 10 ms on the median scan: every array an mmap). A no-op
+    where the C library has no `malloc_trim` (musl, macOS)."""
+
+    def __init__(self, period_s: float = 1.0) -> None:
+        self.period_s = period_s
+        self._trim = _malloc_trim()
+        self._last = time.monotonic()
+        self.calls = 0
+        self.max_ms = 0.0
+
+    @property
+    def available(self) -> bool:
+        return self._trim is not None
+
+    def maybe_trim(self) -> bool:
+        """Trim when `period_s` has passed since the last one; returns whether it did."""
+        now = time.monotonic()
+        if self._trim is None or now - self._last < self.period_s:
+            return False
+        self._trim(0)
+        self._last = time.monotonic()
+        self.calls += 1
+        self.max_ms = max(self.max_ms, 1e3 * (self._last - now))
+        return True
+
+
+def _malloc_trim() -> Callable[[int], int] | None:
+    name = ctypes.util.find_library("c")
+    try:
+        fn = ctypes.CDLL(name).malloc_trim if name else None
+    except (OSError, AttributeError):
+        return None
+    if fn is not None:
+        fn.argtypes, fn.restype = [ctypes.c_size_t], ctypes.c_int
+    return fn
 
 
 class StridedHistory:

@@ -20,6 +20,7 @@ from super4dr_core.warmup import warm_up
 from super4dr_ros.config import OdomNodeConfig
 from super4dr_ros.node_common import (
     FALLBACKS,
+    HeapTrimmer,
     ScanHealth,
     SkipCounter,
     StridedHistory,
@@ -65,6 +66,7 @@ class OdomNode(Node):
         # counts the ones it never got (SkipCounter); reliable (replay): every scan, in order
         self._skips = SkipCounter()
         self._skipped_reported = 0
+        self._heap = HeapTrimmer()
         in_qos = input_qos(self.config.input.qos, latest_only=True)
         for k, topic in enumerate(self.topics, start=1):
             self.create_subscription(PointCloud2, topic, lambda msg, info, k=k: self.on_cloud(msg, info, k if several
@@ -136,6 +138,7 @@ class OdomNode(Node):
             # before the next scan instead of delaying it; the map only changes with scans, and it is latched
             self._map_published = time.monotonic()
             self.publish_map_and_path()
+        self._heap.maybe_trim()  # also in the gap after the scan: once a second
         self._timings.append((1e3 * (t_odom - t0), 1e3 * (time.perf_counter() - t0)))
 
     def publish_estimate(self, e: ScanEstimate) -> None:
@@ -182,6 +185,7 @@ class OdomNode(Node):
             ("out_of_order", self._out_of_order),
             ("scans_last_s", len(timings)), ("max_ms_to_odom", f"{odom_ms:.1f}"), ("max_ms_per_scan", f"{scan_ms:.1f}"),
             ("topic", topic), ("qos", self.config.input.qos),
+            ("heap_trims", self._heap.calls), ("heap_trim_max_ms", f"{self._heap.max_ms:.1f}"),
             ("odom_subscribers", self.odom_pub.get_subscription_count()),
             ("static_points_subscribers", self.static_pub.get_subscription_count()))]
         array = DiagnosticArray(status=[status])

@@ -1,4 +1,4 @@
-"""Node helpers without a running graph: the strided history behind the published path."""
+"""Node helpers without a running graph: the strided history behind the published path, the heap trimmer."""
 
 from __future__ import annotations
 
@@ -24,3 +24,33 @@ def test_strided_history_unbounded_keeps_everything():
     for i in range(500):
         h.append(i)
     assert h.items() == list(range(500))
+
+
+def _rss_mb() -> float:
+    import os
+
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def test_heap_trimmer_returns_freed_holes_of_the_heap_and_keeps_its_period():
+    import numpy as np
+    import pytest
+
+    from super4dr_ros.node_common import HeapTrimmer
+
+    trimmer = HeapTrimmer(period_s=3600.0)
+    if not trimmer.available:
+        pytest.skip("the C library has no malloc_trim (not glibc)")
+    assert not trimmer.maybe_trim()  # within its period
+    # 100 kB arrays come from the heap (below glibc's mmap threshold); every 10th is kept, so the freed ones are
+    # holes between live blocks that free() alone does not give back
+    arrays = [np.ones(12_500) for _ in range(600)]
+    kept = arrays[::10]
+    del arrays
+    before = _rss_mb()
+    trimmer.period_s = 0.0
+    assert trimmer.maybe_trim() and trimmer.calls == 1 and trimmer.max_ms >= 0.0
+    after = _rss_mb()
+    assert before - after > 15.0, (before, after)  # 54 MB of holes; 27 MB came back here
+    assert all(a.sum() == 12_500 for a in kept)  # live blocks untouched

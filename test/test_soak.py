@@ -25,6 +25,7 @@ def test_a_minute_of_dense_scans_and_images_loses_nothing_and_memory_stays_bound
     assert r["latency_ms"]["max"] < 1000.0, r["latency_ms"]
     for node in ("odom_node", "map_optimizer_node"):
         assert r["rss_mb"][node]["growth"] < 60.0, r["rss_mb"]  # from 20 s to 60 s
+    assert r["node_ms"]["heap_trims"] >= 30, r["node_ms"]  # odom_node gives its heap's free pages back once a second
     # 60 s of 5,000-point scans is about 65 MB of spool: the 40 MB bound drops the oldest scans, on disk too
     spool = r["spool"]
     assert spool["dropped_scans"] > 0 and spool["bytes_on_disk"] <= spool["max_bytes"] + 2_000_000, spool
