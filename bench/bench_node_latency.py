@@ -49,6 +49,8 @@ def main() -> int:
     ap.add_argument("--points", type=int, default=0, help="simulated dense scans of this many points")
     ap.add_argument("--qos", choices=["sensor_data", "reliable"], default="sensor_data")
     ap.add_argument("--model", default="", help="checkpoint for the learned mode (model.path; default geometric)")
+    ap.add_argument("--param", action="append", default=[], metavar="NAME:=VALUE",
+                    help="another odom_node parameter (repeatable), e.g. heap_trim_period_s:=0")
     ap.add_argument("--out", type=Path, default=Path("out/bench/node_latency.json"))
     args = ap.parse_args()
 
@@ -66,7 +68,8 @@ def main() -> int:
     log = args.out.with_suffix(".node.log")
     node_proc = start([os.environ.get("BENCH_NODE", str(Path(sys.prefix) / "bin" / "odom_node")), "--ros-args", "-p",
                        "map.publish_period_s:=" + os.environ.get("BENCH_MAP_PERIOD", "1.0"), "-p",
-                       f"input.qos:={args.qos}"] + (["-p", f"model.path:={args.model}"] if args.model else []), log)
+                       f"input.qos:={args.qos}"] + (["-p", f"model.path:={args.model}"] if args.model else [])
+                      + [a for p in args.param for a in ("-p", p)], log)
     wait_ready(node_proc, log, "odom_node")
     rclpy.init()
     node = rclpy.create_node("super4dr_latency_bench")

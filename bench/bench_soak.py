@@ -301,6 +301,15 @@ def soak(args: argparse.Namespace) -> dict:
         return float(rss[int(np.argmin(np.abs(times - t)))][col])
 
     end = float(times[-1])
+
+    def trend(col: int) -> float | None:
+        """The median RSS of the last minute minus that of the second: the growth without the sawtooth of the
+        transient arrays (20-50 MB), of which the two samples of `growth` each catch some phase."""
+        if end < 180.0:
+            return None
+        values = np.array([r[col] for r in rss])
+        return float(np.median(values[times >= end - 60.0]) - np.median(values[(times >= 60.0) & (times < 120.0)]))
+
     one = min(60.0, end / 3)  # "minute 1"; in a run of a minute, its first third
     result = {
         "mode": args.mode, "simulated": "live" if args.live else "ahead", "points": args.points,
@@ -310,7 +319,8 @@ def soak(args: argparse.Namespace) -> dict:
         "latency_ms": {k: float(np.percentile(lat, q)) if lat.size else None
                        for k, q in (("p50", 50), ("p99", 99), ("max", 100))},
         "rss_mb": {name: {"at_s": one, "at_1": at(one, col), "end": at(end, col),
-                          "max": float(np.nanmax([r[col] for r in rss])), "growth": at(end, col) - at(one, col)}
+                          "max": float(np.nanmax([r[col] for r in rss])), "growth": at(end, col) - at(one, col),
+                          "trend": trend(col)}
                    for name, col in (("odom_node", 1), ("map_optimizer_node", 2))},
         "node_ms": {"to_odom_max": max((m[0] for m in node_ms), default=None),
                     "per_scan_max": max((m[1] for m in node_ms), default=None),
@@ -351,7 +361,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{lat['p50']:.1f} / p99 {lat['p99']:.1f} / max {lat['max']:.1f} ms")
     for name, m in rss.items():
         print(f"  {name}: RSS {m['at_1']:.0f} MB at {m['at_s']:.0f} s, {m['end']:.0f} MB at the end "
-              f"(growth {m['growth']:+.0f} MB), max {m['max']:.0f} MB")
+              f"(growth {m['growth']:+.0f} MB), max {m['max']:.0f} MB"
+              + ("" if m["trend"] is None else f"; median of the last minute against the second {m['trend']:+.0f} MB"))
     nm = r["node_ms"]
     print(f"  odom_node's own time per scan (/diagnostics): to /odom at most {nm['to_odom_max']:.1f} ms (median of "
           f"the per-second maxima {nm['to_odom_p50_of_1s_max']:.1f}), all work at most {nm['per_scan_max']:.1f} ms"

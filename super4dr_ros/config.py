@@ -40,6 +40,7 @@ class InputConfig:
 @dataclass
 class OdomNodeConfig(PipelineConfig):
     input: InputConfig = field(default_factory=InputConfig)
+    heap_trim_period_s: float = bounded(1.0, 0.0)  # free heap pages back to the system this often (glibc; 0: off)
 
 
 @dataclass

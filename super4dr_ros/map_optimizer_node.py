@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import shutil
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -35,14 +36,14 @@ from msg_adapters import (
 )
 from super4dr_core.config import expand_path
 from super4dr_core.errors import Super4DRError
-from super4dr_core.mapping.gather import KeyframeGatherer
-from super4dr_core.mapping.job import MapJob
-from super4dr_core.mapping.spool import KeyframeSpool
 from super4dr_core.warmup import warm_up
 from super4dr_ros.config import MapNodeConfig
 from super4dr_ros.node_common import decode_scan, input_qos, latched_qos, spin_node
 from super4dr_ros.params import NodeParameters, usage
 from super4dr_ros.procs import READY
+
+if TYPE_CHECKING:  # imported in the node once its topics are advertised: they bring torch (1.5-2 s)
+    from super4dr_core.mapping.job import MapJob
 
 NODE_NAME = "super4dr_map_optimizer"
 # applied while it runs: gathering thresholds at once, the job settings from the next ~/optimize on
@@ -63,10 +64,7 @@ class MapOptimizerNode(Node):
         self.params = NodeParameters(self, MapNodeConfig, RUNTIME)
         self.config: MapNodeConfig = self.params.config
         c = self.config
-        self.spool = KeyframeSpool(expand_path(c.spool_dir), frame_id=c.frames.odom, max_bytes=c.spool_max_bytes)
         self._last_input: float | None = None  # time.monotonic() of the last scan, pose or image
-        self.gatherer = KeyframeGatherer(self.spool, c.keyframes, c.extrinsics.T_base_radar(),
-                                         c.extrinsics.T_radar_camera())
         self.intrinsics = None
         self.job: MapJob | None = None
         self._published_job: str | None = None
@@ -85,6 +83,14 @@ class MapOptimizerNode(Node):
         self.create_service(Trigger, "~/optimize", self.on_optimize)
         self.create_service(Trigger, "~/cancel", self.on_cancel)
         self.create_timer(max(c.status_period_s, 0.05), self.on_timer)
+        # advertised (no callback runs before the node spins); now the mapping modules (torch) and the spool,
+        # which a restarted node resumes from disk
+        from super4dr_core.mapping.gather import KeyframeGatherer
+        from super4dr_core.mapping.spool import KeyframeSpool
+
+        self.spool = KeyframeSpool(expand_path(c.spool_dir), frame_id=c.frames.odom, max_bytes=c.spool_max_bytes)
+        self.gatherer = KeyframeGatherer(self.spool, c.keyframes, c.extrinsics.T_base_radar(),
+                                         c.extrinsics.T_radar_camera())
         resumed = f", resumed {len(self.spool)} keyframes and {self.spool.scans} scans" if len(self.spool) else ""
         self.get_logger().info(f"super4dr map optimizer: spool {self.spool.path}{resumed}; "
                                f"optimizer {c.optimizer.strategy}, {c.optimizer.iterations} iterations; {READY}")
@@ -145,6 +151,8 @@ class MapOptimizerNode(Node):
         if len(self.spool) == 0:
             response.success, response.message = False, "no keyframes gathered yet"
             return response
+        from super4dr_core.mapping.job import MapJob
+
         job_id = f"{self._jobs_started:03d}"
         self._jobs_started += 1
         out = expand_path(self.config.output_dir) / f"job_{job_id}"

@@ -64,11 +64,11 @@ class HeapTrimmer:
     in a 3-minute soak of 5,000-point scans odom_node's [heap] swung between 180 and 201 MB and its RSS crept
     up by 13 MB (+27 to +57 MB in 10 minutes). Trimming once a second keeps the speed of the heap (a fixed mmap
     threshold of 64 kB held the heap at 122 MB but put 10 ms on the median scan: every array an mmap). A no-op
-    where the C library has no `malloc_trim` (musl, macOS)."""
+    where the C library has no `malloc_trim` (musl, macOS) or `period_s` is 0."""
 
     def __init__(self, period_s: float = 1.0) -> None:
         self.period_s = period_s
-        self._trim = _malloc_trim()
+        self._trim = _malloc_trim() if period_s > 0 else None
         self._last = time.monotonic()
         self.calls = 0
         self.max_ms = 0.0
