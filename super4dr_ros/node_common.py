@@ -61,10 +61,10 @@ class HeapTrimmer:
 
     A node's per-scan arrays of 0.1-5 MB come from glibc's heap once its dynamic mmap threshold has risen past
     them (it does after the first large array is freed), and the freed holes between live blocks stay resident:
-    in a 3-minute soak of 5,000-point scans odom_node's [heap] swung between 180 and 201 MB and its RSS crept
-    up by 13 MB (+27 to +57 MB in 10 minutes). Trimming once a second keeps the speed of the heap (a fixed mmap
-    threshold of 64 kB held the heap at 122 MB but put 10 ms on the median scan: every array an mmap). A no-op
-    where the C library has no `malloc_trim` (musl, macOS) or `period_s` is 0."""
+    in the 10-minute learned soak of 5,000-point scans odom_node's [heap] grew 182 -> 243 MB and its RSS +60 MB;
+    trimmed once a second, [heap] 154-190 MB with no trend and RSS +23 MB (the longest trim 13.7 ms). It keeps the
+    speed of the heap (a fixed mmap threshold of 64 kB held the heap too but put 10 ms on the median scan: every
+    array an mmap). A no-op where the C library has no `malloc_trim` (musl, macOS) or `period_s` is 0."""
 
     def __init__(self, period_s: float = 1.0) -> None:
         self.period_s = period_s
