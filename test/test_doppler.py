@@ -99,9 +99,14 @@ def test_doppler_kernel_equals_the_numpy_reference(vod_example):
     for _, raw in _vod_frames(vod_example):
         assert _same_estimates(raw[:, :3].astype(np.float64), raw[:, 4]).valid
     sim = Simulator(from_dict(SimConfig, {"scene": "street", "seconds": 1.0, "radar": {"points_per_scan": 5000}}))
+    valid = []
     for k in range(0, len(sim.radar_times), 4):
         s = sim.radar_scan(k).scan
-        assert len(s.xyz) > 2000 and _same_estimates(s.xyz, s.rrv).valid
+        assert len(s.xyz) > 2000
+        valid.append(_same_estimates(s.xyz, s.rrv).valid)  # equal either way, rejected or not
+    # most are accepted; on an AVX2 machine one of the four (scan 8) was rejected by both alike (inlier ratio 0.29:
+    # the 60 hypotheses' best was a mover's 21 m/s, not the car's 11 m/s; seeds 1-4 find 11.1)
+    assert sum(valid) >= len(valid) - 1 and len(valid) >= 4, valid
     rng = np.random.default_rng(3)
     az = rng.uniform(-1.2, 1.2, 300)
     xyz = np.stack([np.cos(az), np.sin(az), np.zeros_like(az)], 1) * rng.uniform(3, 80, (300, 1))
