@@ -96,6 +96,32 @@ def test_alpha_extent_binning_changes_nothing_but_the_work(seed, monkeypatch):
     assert ext_tight[vis].prod(1).sum() < 0.6 * (radii.numpy()[vis].astype(float) ** 2).sum()
 
 
+@pytest.mark.parametrize("threads", [2, 3, 5])
+def test_the_tiles_order_across_threads_changes_nothing_but_the_speed(threads, monkeypatch):
+    # the kernels' prange visits the tiles interleaved across threads (`tile_order`); every tile is computed by
+    # one task alone, so the image and the gradients must equal, bit for bit, those of the tiles in row order
+    from super4dr_core.mapping.render import _kernels
+
+    order = _kernels.tile_order(17, threads)
+    assert sorted(order.tolist()) == list(range(17))
+    assert order[:3].tolist() == list(range(0, 3 * threads, threads))
+    m, q, s, o, c, cam = scene(200, 3, W=64, H=48)
+
+    def run(tile_order):
+        monkeypatch.setattr(_kernels, "tile_order", tile_order)
+        ps = [t.clone().requires_grad_(True) for t in (m, q, s, o, c)]
+        r = render(*ps, cam, backend="numba")
+        loss = (r.rgb ** 2).sum() + 0.1 * r.depth.sum() + r.normal.sum() + r.alpha.sum()
+        return (r.rgb.detach(), r.alpha.detach(), *torch.autograd.grad(loss, ps))
+
+    real = _kernels.tile_order
+    interleaved = run(lambda n, _: real(n, threads))
+    rows = run(lambda n, _: np.arange(n, dtype=np.int64))
+    assert float(interleaved[1].max()) > 0.3
+    for a, b in zip(interleaved, rows, strict=True):
+        assert torch.equal(a, b)
+
+
 def _gsplat_projection_reference(mean, cov3d, K, W, H):
     """gsplat's persp_proj + eps2d, written out in numpy for one gaussian in the camera frame."""
     x, y, z = mean

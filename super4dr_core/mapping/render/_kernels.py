@@ -105,21 +105,31 @@ def _pixel_box(g, half, tx0, ty0, x_end, y_end):
     return x0, x1, y0, y1
 
 
+def tile_order(n_tiles: int, threads: int) -> np.ndarray:
+    """The order the kernels' parallel loop visits the tiles in: thread r of `threads` takes the tiles t = r mod
+    `threads` (numba splits a prange into one contiguous block per thread), so each thread gets tiles from every
+    row of the image. In row order one thread got the sky's cheap rows and the other the ground's."""
+    threads = max(int(threads), 1)
+    return np.concatenate([np.arange(r, n_tiles, threads, dtype=np.int64) for r in range(threads)])
+
+
 @njit(parallel=True, cache=True, fastmath=True, error_model="numpy", nogil=True)
-def rasterize_forward(sorted_g, boxes, offsets, width, height, tile, tiles_x):
+def rasterize_forward(sorted_g, boxes, offsets, width, height, tile, tiles_x, order):
     """Composite features front to back: (H, W, F) features, (H, W) final transmittance, (H, W) last index + 1.
 
     `sorted_g` is `gather(...)`: per intersection mean (2), conic (3), opacity, features (F). Each tile walks its
     depth-sorted gaussians once, each gaussian visiting only the tile's pixels in its alpha box (`_pixel_box`);
     every pixel sees its gaussians in the same order, with the same arithmetic and early stop, as a pixel walking
-    the whole list (3DGS's per-pixel loop), and the tile stops when all its pixels have.
+    the whole list (3DGS's per-pixel loop), and the tile stops when all its pixels have. `order`: the tiles in the
+    order the threads take them (`tile_order`); the tiles are independent, so it changes the speed alone.
     """
     nf = sorted_g.shape[1] - 6
     out = np.empty((height, width, nf), sorted_g.dtype)  # every pixel is in one tile, which writes it
     final_t = np.empty((height, width), sorted_g.dtype)
     last = np.empty((height, width), np.int64)
     n_tiles = offsets.shape[0] - 1
-    for t in prange(n_tiles):
+    for j in prange(n_tiles):
+        t = order[j]
         start, end = offsets[t], offsets[t + 1]
         tx0 = (t % tiles_x) * tile
         ty0 = (t // tiles_x) * tile
@@ -172,19 +182,20 @@ def rasterize_forward(sorted_g, boxes, offsets, width, height, tile, tiles_x):
 
 @njit(parallel=True, cache=True, fastmath=True, error_model="numpy", nogil=True)
 def rasterize_backward(sorted_g, boxes, offsets, width, height, tile, tiles_x, final_t, last, grad_out,
-                       grad_alpha):
+                       grad_alpha, order):
     """Per-intersection gradients (M, 6 + F): d/d mean (2), conic (3), opacity, features (F).
 
     Each tile walks its gaussians back to front, each visiting its alpha box's pixels (as the forward pass);
     every pixel sees the gaussians it composited in reverse order, and each intersection's gradient sums its
     pixels in row order, as a per-pixel loop would. Every intersection belongs to one tile and a tile to one
-    task, so the accumulation needs no atomics; `reduce_gradients` sums them per gaussian.
+    task, so the accumulation needs no atomics; `reduce_gradients` sums them per gaussian. `order`: as the forward's.
     """
     m, width_g = sorted_g.shape
     nf = width_g - 6
     grad = np.zeros((m, width_g), sorted_g.dtype)
     n_tiles = offsets.shape[0] - 1
-    for t in prange(n_tiles):
+    for j in prange(n_tiles):
+        t = order[j]
         start = offsets[t]
         tx0 = (t % tiles_x) * tile
         ty0 = (t // tiles_x) * tile

@@ -7,6 +7,7 @@ Both share the binning, the 0.99 alpha clamp, the 1/255 skip and the 1e-4 transm
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import torch
 
@@ -55,8 +56,9 @@ class _NumbaRasterize(torch.autograd.Function):
                   for t in (means2d, conics, opacities, features)]
         sorted_g, boxes = _kernels.gather(*arrays, gid)
         tx, _ = _tiles(width, height)
-        out, final_t, last = _kernels.rasterize_forward(sorted_g, boxes, offsets, width, height, TILE, tx)
-        ctx.saved = (sorted_g, boxes, gid, offsets, width, height, final_t, last, means2d.shape[0])
+        order = _kernels.tile_order(len(offsets) - 1, numba.get_num_threads())
+        out, final_t, last = _kernels.rasterize_forward(sorted_g, boxes, offsets, width, height, TILE, tx, order)
+        ctx.saved = (sorted_g, boxes, gid, offsets, width, height, final_t, last, means2d.shape[0], order)
         ctx.device = features.device
         return torch.from_numpy(out).to(features.device), torch.from_numpy(1.0 - final_t).to(features.device)
 
@@ -64,12 +66,12 @@ class _NumbaRasterize(torch.autograd.Function):
     def backward(ctx, grad_feat, grad_alpha):
         from super4dr_core.mapping.render import _kernels  # deferred: torch
 
-        sorted_g, boxes, gid, offsets, width, height, final_t, last, n = ctx.saved
+        sorted_g, boxes, gid, offsets, width, height, final_t, last, n, order = ctx.saved
         gf = np.ascontiguousarray(grad_feat.detach().cpu().numpy(), dtype=sorted_g.dtype)
         ga = np.ascontiguousarray(grad_alpha.detach().cpu().numpy(), dtype=sorted_g.dtype)
         tx, _ = _tiles(width, height)
         per_isect = _kernels.rasterize_backward(sorted_g, boxes, offsets, width, height, TILE, tx, final_t, last, gf,
-                                                ga)
+                                                ga, order)
         g = torch.from_numpy(_kernels.reduce_gradients(per_isect, gid, n)).to(ctx.device)
         return g[:, 0:2], g[:, 2:5], g[:, 5], g[:, 6:], None, None, None, None
 
