@@ -73,13 +73,16 @@ def main() -> int:
     wait_ready(node_proc, log, "odom_node")
     rclpy.init()
     node = rclpy.create_node("super4dr_latency_bench")
-    sent: dict[int, float] = {}
+    sent: dict[int, tuple[int, float]] = {}
     latency_ms: list[float] = []
+    index: list[int] = []
 
     def on_odom(msg: Odometry) -> None:
         key = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
         if key in sent:
-            latency_ms.append(1000 * (time.perf_counter() - sent.pop(key)))
+            i, t_sent = sent.pop(key)
+            latency_ms.append(1000 * (time.perf_counter() - t_sent))
+            index.append(i)
 
     pub = node.create_publisher(PointCloud2, "radar/points",
                                 qos_profile_sensor_data if args.qos == "sensor_data" else 100)
@@ -98,7 +101,7 @@ def main() -> int:
             msg = scan_to_pointcloud2(scan)
             while time.perf_counter() < t_next:
                 rclpy.spin_once(node, timeout_sec=max(0.0, t_next - time.perf_counter()))
-            sent[scan.stamp_ns] = time.perf_counter()
+            sent[scan.stamp_ns] = (i, time.perf_counter())
             pub.publish(msg)
             t_next += period
         end = time.monotonic() + 3
@@ -112,7 +115,9 @@ def main() -> int:
     result = {"source": source, "mode": "learned" if args.model else "geometric", "rate_hz": args.rate,
               "sent": args.count, "received": int(lat.size),
               "p50_ms": float(np.percentile(lat, 50)) if lat.size else None,
-              "p99_ms": float(np.percentile(lat, 99)) if lat.size else None}
+              "p99_ms": float(np.percentile(lat, 99)) if lat.size else None,
+              "worst": [[index[k], round(latency_ms[k], 2)] for k in np.argsort(lat)[::-1][:10]],
+              "latency_ms_by_scan": [[i, round(ms, 2)] for i, ms in zip(index, latency_ms)]}
     print(f"node latency at {args.rate:.0f} Hz ({source}, {result['mode']}): received {lat.size}/{args.count}, "
           f"p50 {result['p50_ms']:.2f} ms, p99 {result['p99_ms']:.2f} ms")
     args.out.parent.mkdir(parents=True, exist_ok=True)
