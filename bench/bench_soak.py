@@ -197,7 +197,7 @@ def soak(args: argparse.Namespace) -> dict:
     latency_ms: list[float] = []
     odoms: list = []
     map_points = [0]
-    heap_trims = [0, None]  # odom_node's malloc_trim calls (once a second) and the longest (ms)
+    heap_trims = [0, None]  # odom_node's malloc_trim calls (at most once a second) and the longest (ms)
     spool_status: dict[str, str] = {}
     rss: list[tuple[float, float, float]] = []  # (s since the first scan, odom_node MB, map_optimizer_node MB)
 
@@ -366,7 +366,8 @@ def main(argv: list[str] | None = None) -> int:
     nm = r["node_ms"]
     print(f"  odom_node's own time per scan (/diagnostics): to /odom at most {nm['to_odom_max']:.1f} ms (median of "
           f"the per-second maxima {nm['to_odom_p50_of_1s_max']:.1f}), all work at most {nm['per_scan_max']:.1f} ms"
-          + ("" if nm["heap_trim_max"] is None else f"; heap trim (1/s) at most {nm['heap_trim_max']:.1f} ms"))
+          + ("" if nm["heap_trim_max"] is None else f"; {nm['heap_trims']} heap trims, the longest "
+                                                    f"{nm['heap_trim_max']:.1f} ms"))
     print("  CPU: " + ", ".join(f"{k} {v:.0f} %" for k, v in r["cpu_percent"].items()))
     print(f"  odometry map {r['map_points']} points; spool {sp['bytes_on_disk'] / 1e6:.0f} MB on disk (bound "
           f"{sp['max_bytes'] / 1e6:.0f} MB, {sp['dropped_scans']} scans dropped); drift t_rel "

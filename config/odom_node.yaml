@@ -73,3 +73,4 @@ super4dr_odometry:
       topics: []                  # several radars: one topic each, e.g. [/radar_2/points, /radar_3/points]
       extrinsics: []              # their extrinsics by name, e.g. [base_radar_2, base_radar_3] (default _1 .. _K)
     heap_trim_period_s: 1.0       # free heap pages back to the system this often (glibc malloc_trim; 0: off)
+    heap_trim_growth_mb: 16.0     # trim only when the RSS grew this much since the last trim (0: every period)

@@ -41,6 +41,7 @@ class InputConfig:
 class OdomNodeConfig(PipelineConfig):
     input: InputConfig = field(default_factory=InputConfig)
     heap_trim_period_s: float = bounded(1.0, 0.0)  # free heap pages back to the system this often (glibc; 0: off)
+    heap_trim_growth_mb: float = bounded(16.0, 0.0)  # trim only when RSS grew this much since the last (0: always)
 
 
 @dataclass

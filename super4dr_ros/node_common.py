@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import os
 import time
 from collections.abc import Callable
 from typing import Any
@@ -57,19 +58,27 @@ class SkipCounter:
 
 
 class HeapTrimmer:
-    """Hands the C heap's free pages back to the system (glibc's `malloc_trim`) at most once per `period_s`.
+    """Hands the C heap's free pages back to the system (glibc's `malloc_trim`) at most once per `period_s`, and
+    only when the resident set has grown by `min_growth_mb` since the last trim.
 
     A node's per-scan arrays of 0.1-5 MB come from glibc's heap once its dynamic mmap threshold has risen past
     them (it does after the first large array is freed), and the freed holes between live blocks stay resident:
     in the 10-minute learned soak of 5,000-point scans odom_node's [heap] grew 182 -> 243 MB and its RSS +60 MB;
     trimmed once a second, [heap] 154-190 MB with no trend and RSS +23 MB (the longest trim 13.7 ms). It keeps the
     speed of the heap (a fixed mmap threshold of 64 kB held the heap too but put 10 ms on the median scan: every
-    array an mmap). A no-op where the C library has no `malloc_trim` (musl, macOS) or `period_s` is 0."""
+    array an mmap). A trim is not free: the pages it returns fault back in on the next scans, which on VoD's
+    300-point scans put 3 ms on the learned node's p99 when it trimmed every second; with a flat resident set
+    there is nothing to return, so it does not trim. A no-op where the C library has no `malloc_trim` (musl,
+    macOS) or `period_s` is 0; `min_growth_mb` 0: every period."""
 
-    def __init__(self, period_s: float = 1.0) -> None:
+    def __init__(self, period_s: float = 1.0, min_growth_mb: float = 16.0,
+                 rss_mb: Callable[[], float] | None = None) -> None:
         self.period_s = period_s
+        self.min_growth_mb = min_growth_mb
         self._trim = _malloc_trim() if period_s > 0 else None
+        self._rss_mb = rss_mb or resident_mb
         self._last = time.monotonic()
+        self._floor_mb = self._rss_mb() if self._trim is not None else 0.0  # RSS after the last trim (or start)
         self.calls = 0
         self.max_ms = 0.0
 
@@ -78,15 +87,33 @@ class HeapTrimmer:
         return self._trim is not None
 
     def maybe_trim(self) -> bool:
-        """Trim when `period_s` has passed since the last one; returns whether it did."""
+        """Trim when `period_s` has passed since the last check and RSS has grown by `min_growth_mb` since the
+        last trim; returns whether it did."""
         now = time.monotonic()
         if self._trim is None or now - self._last < self.period_s:
             return False
+        self._last = now
+        if self._rss_mb() - self._floor_mb < self.min_growth_mb:
+            return False
         self._trim(0)
         self._last = time.monotonic()
+        self._floor_mb = self._rss_mb()
         self.calls += 1
         self.max_ms = max(self.max_ms, 1e3 * (self._last - now))
         return True
+
+
+_PAGE = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
+
+
+def resident_mb() -> float:
+    """This process's resident set size in MB (/proc/self/statm; 0 where there is no /proc)."""
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * _PAGE / 2**20
+    except (OSError, ValueError, IndexError):
+        return 0.0
+
 
 
 def _malloc_trim() -> Callable[[int], int] | None:

@@ -66,7 +66,7 @@ class OdomNode(Node):
         # counts the ones it never got (SkipCounter); reliable (replay): every scan, in order
         self._skips = SkipCounter()
         self._skipped_reported = 0
-        self._heap = HeapTrimmer(self.config.heap_trim_period_s)
+        self._heap = HeapTrimmer(self.config.heap_trim_period_s, self.config.heap_trim_growth_mb)
         in_qos = input_qos(self.config.input.qos, latest_only=True)
         for k, topic in enumerate(self.topics, start=1):
             self.create_subscription(PointCloud2, topic, lambda msg, info, k=k: self.on_cloud(msg, info, k if several

@@ -54,3 +54,27 @@ def test_heap_trimmer_returns_freed_holes_of_the_heap_and_keeps_its_period():
     after = _rss_mb()
     assert before - after > 15.0, (before, after)  # 54 MB of holes; 27 MB came back here
     assert all(a.sum() == 12_500 for a in kept)  # live blocks untouched
+
+
+def test_heap_trimmer_trims_only_when_the_resident_set_has_grown():
+    import pytest
+
+    from super4dr_ros.node_common import HeapTrimmer
+
+    rss = [500.0]
+    trimmer = HeapTrimmer(period_s=1.0, min_growth_mb=16.0, rss_mb=lambda: rss[0])
+    trimmer.period_s = 0.0  # every call is past its period
+    if not trimmer.available:
+        pytest.skip("the C library has no malloc_trim (not glibc)")
+    assert not trimmer.maybe_trim()  # flat since the start: nothing to give back, no trim (and no refaults)
+    rss[0] = 510.0
+    assert not trimmer.maybe_trim() and trimmer.calls == 0  # 10 MB < 16
+    rss[0] = 520.0
+    assert trimmer.maybe_trim() and trimmer.calls == 1  # 20 MB: trimmed, and 520 is the new floor
+    rss[0] = 530.0
+    assert not trimmer.maybe_trim()
+    rss[0] = 540.0
+    assert trimmer.maybe_trim() and trimmer.calls == 2
+    every = HeapTrimmer(period_s=1.0, min_growth_mb=0.0, rss_mb=lambda: 500.0)
+    every.period_s = 0.0
+    assert every.maybe_trim() and every.maybe_trim() and every.calls == 2  # 0: every period

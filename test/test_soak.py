@@ -25,7 +25,9 @@ def test_a_minute_of_dense_scans_and_images_loses_nothing_and_memory_stays_bound
     assert r["latency_ms"]["max"] < 1000.0, r["latency_ms"]
     for node in ("odom_node", "map_optimizer_node"):
         assert r["rss_mb"][node]["growth"] < 60.0, r["rss_mb"]  # from 20 s to 60 s
-    assert r["node_ms"]["heap_trims"] >= 30, r["node_ms"]  # odom_node gives its heap's free pages back once a second
+    # odom_node gives its heap's free pages back (at most once a second, when its RSS grew 16 MB since the last trim:
+    # the first minute's map and transient arrays always do)
+    assert r["node_ms"]["heap_trims"] >= 1, r["node_ms"]
     # 60 s of 5,000-point scans is about 65 MB of spool: the 40 MB bound drops the oldest scans, on disk too
     spool = r["spool"]
     assert spool["dropped_scans"] > 0 and spool["bytes_on_disk"] <= spool["max_bytes"] + 2_000_000, spool
