@@ -115,7 +115,6 @@ def resident_mb() -> float:
         return 0.0
 
 
-
 def _malloc_trim() -> Callable[[int], int] | None:
     name = ctypes.util.find_library("c")
     try:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from super4dr_ros.node_common import StridedHistory
+from super4dr_ros.node_common import StridedHistory, resident_mb
 
 
 def test_strided_history_is_bounded_spans_the_whole_run_and_ends_with_the_newest():
@@ -26,13 +26,6 @@ def test_strided_history_unbounded_keeps_everything():
     assert h.items() == list(range(500))
 
 
-def _rss_mb() -> float:
-    import os
-
-    with open("/proc/self/statm") as f:
-        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
-
-
 def test_heap_trimmer_returns_freed_holes_of_the_heap_and_keeps_its_period():
     import numpy as np
     import pytest
@@ -48,10 +41,10 @@ def test_heap_trimmer_returns_freed_holes_of_the_heap_and_keeps_its_period():
     arrays = [np.ones(12_500) for _ in range(600)]
     kept = arrays[::10]
     del arrays
-    before = _rss_mb()
+    before = resident_mb()
     trimmer.period_s = 0.0
     assert trimmer.maybe_trim() and trimmer.calls == 1 and trimmer.max_ms >= 0.0
-    after = _rss_mb()
+    after = resident_mb()
     assert before - after > 15.0, (before, after)  # 54 MB of holes; 27 MB came back here
     assert all(a.sum() == 12_500 for a in kept)  # live blocks untouched
 
