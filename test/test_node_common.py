@@ -32,7 +32,9 @@ def test_heap_trimmer_returns_freed_holes_of_the_heap_and_keeps_its_period():
 
     from super4dr_ros.node_common import HeapTrimmer
 
-    trimmer = HeapTrimmer(period_s=3600.0)
+    # no growth gate here (that has its own test below): how much the RSS grew depends on what the tests before left
+    # free in the heap, and this test is about what a trim gives back
+    trimmer = HeapTrimmer(period_s=3600.0, min_growth_mb=0.0)
     if not trimmer.available:
         pytest.skip("the C library has no malloc_trim (not glibc)")
     assert not trimmer.maybe_trim()  # within its period
