@@ -53,7 +53,8 @@ def test_demo_simulates_replays_and_reports(tmp_path):
     for a, b in zip(offline, online, strict=True):
         np.testing.assert_allclose(a.camera.T_world_camera, b.camera.T_world_camera, atol=1e-6)
 
-    r = run(cmd, timeout=300)
+    # the second run takes the recording from the cache (its map job, checked above, is left out: it is slow in CI)
+    r = run(cmd + ["--no-mapping"], timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "reused from" in r.stdout
 
