@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -195,9 +196,13 @@ def _cmd_warm_up(args: argparse.Namespace) -> int:
     def say(message: str) -> None:
         print(f"super4dr warm-up: {message}", flush=True)
 
-    took = warm_up(args.only or KERNEL_SETS, log=say)
+    took = warm_up(args.only or KERNEL_SETS, log=say, jobs=args.jobs)
     say(", ".join(f"{name} {seconds:.1f} s" for name, seconds in took.items()))
     return 0
+
+
+def _usable_cpus() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
 
 
 def build_parser() -> tuple[argparse.ArgumentParser, argparse._SubParsersAction]:
@@ -290,6 +295,8 @@ def build_parser() -> tuple[argparse.ArgumentParser, argparse._SubParsersAction]
     w = sub.add_parser("warm-up", help="compile the numba kernels into their on-disk cache (`make setup` runs it)")
     w.add_argument("--only", nargs="+", choices=["odometry", "render", "simulator"], default=None,
                    help="these kernel sets only (default: all)")
+    w.add_argument("--jobs", type=int, default=_usable_cpus(),
+                   help="kernel sets compiled at once, one process each (default: the usable CPUs)")
     w.set_defaults(func=_cmd_warm_up)
 
     t = sub.add_parser("topics", help="list the topics of a recording with types and counts")

@@ -103,17 +103,36 @@ def kernels_cached(name: str) -> bool:
     return True
 
 
-def warm_up(names: Iterable[str] = tuple(KERNEL_SETS), log: Callable[[str], None] | None = None
-            ) -> dict[str, float]:
+def _run_set(name: str) -> float:
+    """Run the set `name`; seconds it took (in a worker process of `warm_up(jobs=...)`)."""
+    t0 = time.perf_counter()
+    KERNEL_SETS[name][1]()
+    return time.perf_counter() - t0
+
+
+def warm_up(names: Iterable[str] = tuple(KERNEL_SETS), log: Callable[[str], None] | None = None,
+            jobs: int = 1) -> dict[str, float]:
     """Compile (or load from the cache) the kernel sets `names`; seconds each took. `log` is told, before a set
-    that is not cached yet, that it is compiling (once per install: `COMPILE_TIME`)."""
-    took: dict[str, float] = {}
+    that is not cached yet, that it is compiling (once per install: `COMPILE_TIME`). With `jobs` > 1 the sets
+    compile in that many worker processes at once (numba compiles a kernel on one core; the render set, the
+    longest, goes first), and the kernels land in the same on-disk cache."""
+    names = list(names)
     for name in names:
         if name not in KERNEL_SETS:
             raise KeyError(f"unknown kernel set '{name}' (known: {', '.join(KERNEL_SETS)})")
-        if log is not None and not kernels_cached(name):
+    jobs = max(1, min(int(jobs), len(names)))
+    pending = [name for name in names if not kernels_cached(name)] if log is not None or jobs > 1 else names
+    if log is not None:
+        for name in pending:
             log(f"compiling the {name} kernels (numba; first start after an install only, {COMPILE_TIME[name]})")
-        t0 = time.perf_counter()
-        KERNEL_SETS[name][1]()
-        took[name] = time.perf_counter() - t0
-    return took
+    if jobs == 1 or len(pending) < 2:
+        return {name: _run_set(name) for name in names}
+    import multiprocessing  # deferred: only a parallel warm-up starts processes
+    from concurrent.futures import ProcessPoolExecutor
+
+    order = sorted(pending, key=lambda name: name != "render")  # the longest (render) first, the others as named
+    with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = {name: pool.submit(_run_set, name) for name in order}
+        took = {name: futures[name].result() for name in order}
+    # the cached ones load in this process (milliseconds), so that every set named is usable here afterwards
+    return {name: took[name] if name in took else _run_set(name) for name in names}

@@ -24,15 +24,17 @@ def _env(cache_dir) -> dict[str, str]:
 
 
 def test_warm_up_compiles_once_into_the_cache(tmp_path):
+    """Two sets compiled at once in two processes (as `make setup` does, with all three) into one cache."""
     cache = tmp_path / "numba_cache"
-    cmd = [exe("super4dr"), "warm-up", "--only", "odometry"]
-    first = subprocess.run(cmd, capture_output=True, text=True, timeout=240, env=_env(cache))
+    cmd = [exe("super4dr"), "warm-up", "--only", "odometry", "simulator", "--jobs", "2"]
+    first = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=_env(cache))
     assert first.returncode == 0, first.stderr
-    assert "compiling the odometry kernels" in first.stdout
+    assert "compiling the odometry kernels" in first.stdout and "compiling the simulator kernels" in first.stdout
     assert any(cache.rglob("*.nbi")), "nothing was written to numba's cache"
     second = subprocess.run(cmd, capture_output=True, text=True, timeout=120, env=_env(cache))
     assert second.returncode == 0, second.stderr
-    assert "compiling" not in second.stdout and "odometry" in second.stdout  # loaded from the cache
+    assert "compiling" not in second.stdout and "odometry" in second.stdout  # both loaded from the cache
+    assert "simulator" in second.stdout
 
 
 def test_odom_node_advertises_before_it_compiles_and_says_so(tmp_path, ros_probe):
