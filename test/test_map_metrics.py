@@ -60,6 +60,34 @@ def test_image_metrics():
     assert psnr(np.zeros((4, 4)), np.full((4, 4), 0.1)) == pytest.approx(20.0)
 
 
+def test_ssim_is_the_two_dimensional_gaussian_window_and_differentiable():
+    """The separable filter of ssim_torch against SSIM computed directly: every pixel's 11 x 11 gaussian window
+    (sigma 1.5) over the zero-padded images, in float64; and its gradient by finite differences."""
+    import torch
+
+    from super4dr_core.eval.images import ssim_torch
+
+    rng = np.random.default_rng(3)
+    a, b = rng.random((2, 14, 17, 3))
+    x = np.arange(11) - 5.0
+    g = np.exp(-x ** 2 / (2 * 1.5 ** 2))
+    w = np.outer(g, g) / g.sum() ** 2
+
+    def local_mean(img):
+        padded = np.pad(img, ((5, 5), (5, 5), (0, 0)))
+        windows = np.lib.stride_tricks.sliding_window_view(padded, (11, 11), axis=(0, 1))  # (H, W, C, 11, 11)
+        return np.einsum("hwcij,ij->hwc", windows, w)
+
+    mu_a, mu_b = local_mean(a), local_mean(b)
+    s_aa, s_bb = local_mean(a * a) - mu_a ** 2, local_mean(b * b) - mu_b ** 2
+    s_ab = local_mean(a * b) - mu_a * mu_b
+    c1, c2 = 0.01 ** 2, 0.03 ** 2
+    expected = np.mean((2 * mu_a * mu_b + c1) * (2 * s_ab + c2) / ((mu_a ** 2 + mu_b ** 2 + c1) * (s_aa + s_bb + c2)))
+    ta, tb = torch.from_numpy(a).requires_grad_(True), torch.from_numpy(b)
+    assert float(ssim_torch(ta, tb).detach()) == pytest.approx(expected, abs=1e-12)
+    assert torch.autograd.gradcheck(lambda t: ssim_torch(t, tb), (ta,))
+
+
 def test_gaussian_ply_round_trip_in_3dgs_layout(tmp_path):
     from plyfile import PlyData
 

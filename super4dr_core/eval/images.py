@@ -31,30 +31,35 @@ def ssim(rendered: np.ndarray, target: np.ndarray) -> float:
     return float(ssim_torch(a, b))
 
 
-def _window(size: int, sigma: float, channels: int, like: torch.Tensor) -> torch.Tensor:
+def _gaussian_1d(size: int, sigma: float, like: torch.Tensor) -> torch.Tensor:
     import torch  # deferred: torch
 
     x = torch.arange(size, dtype=like.dtype, device=like.device) - (size - 1) / 2
     g = torch.exp(-(x ** 2) / (2 * sigma ** 2))
-    g = g / g.sum()
-    return (g[:, None] * g[None, :]).expand(channels, 1, size, size).contiguous()
+    return g / g.sum()
 
 
 def ssim_torch(a: torch.Tensor, b: torch.Tensor, *, window: int = 11, sigma: float = 1.5) -> torch.Tensor:
     """Mean SSIM of two (H, W, C) image tensors in [0, 1] (gaussian window 11, sigma 1.5, as 3DGS);
-    differentiable: the optimizer's photometric loss uses it."""
-    import torch.nn.functional as F  # deferred: torch (the metrics on numpy images do not need it)
+    differentiable: the optimizer's photometric loss uses it.
+
+    The window's local means of x, y, x^2, y^2 and xy are one separable filter (a row pass, then a column pass, over
+    the five maps stacked): the 2-D window's result with zero padding, 22 taps a pixel instead of 121."""
+    import torch  # deferred: torch (the metrics on numpy images do not need it)
+    import torch.nn.functional as F
 
     x = a.permute(2, 0, 1)[None]
     y = b.permute(2, 0, 1)[None]
     C = x.shape[1]
-    w = _window(window, sigma, C, x)
-    pad = window // 2
-    mu_x = F.conv2d(x, w, padding=pad, groups=C)
-    mu_y = F.conv2d(y, w, padding=pad, groups=C)
-    sxx = F.conv2d(x * x, w, padding=pad, groups=C) - mu_x ** 2
-    syy = F.conv2d(y * y, w, padding=pad, groups=C) - mu_y ** 2
-    sxy = F.conv2d(x * y, w, padding=pad, groups=C) - mu_x * mu_y
+    maps = torch.cat([x, y, x * x, y * y, x * y], dim=1)
+    n, pad = maps.shape[1], window // 2
+    g = _gaussian_1d(window, sigma, x)
+    means = F.conv2d(maps, g.view(1, 1, 1, window).expand(n, 1, 1, window), padding=(0, pad), groups=n)
+    means = F.conv2d(means, g.view(1, 1, window, 1).expand(n, 1, window, 1), padding=(pad, 0), groups=n)
+    mu_x, mu_y, e_xx, e_yy, e_xy = means.split(C, dim=1)
+    sxx = e_xx - mu_x ** 2
+    syy = e_yy - mu_y ** 2
+    sxy = e_xy - mu_x * mu_y
     c1, c2 = 0.01 ** 2, 0.03 ** 2
     s = ((2 * mu_x * mu_y + c1) * (2 * sxy + c2)) / ((mu_x ** 2 + mu_y ** 2 + c1) * (sxx + syy + c2))
     return s.mean()
