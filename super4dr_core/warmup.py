@@ -120,12 +120,12 @@ def warm_up(names: Iterable[str] = tuple(KERNEL_SETS), log: Callable[[str], None
     for name in names:
         if name not in KERNEL_SETS:
             raise KeyError(f"unknown kernel set '{name}' (known: {', '.join(KERNEL_SETS)})")
-    jobs = max(1, min(int(jobs), len(names)))
-    pending = [name for name in names if not kernels_cached(name)] if log is not None or jobs > 1 else names
+    pending = [name for name in names if not kernels_cached(name)]  # reads the cache's index files: milliseconds
     if log is not None:
         for name in pending:
             log(f"compiling the {name} kernels (numba; first start after an install only, {COMPILE_TIME[name]})")
-    if jobs == 1 or len(pending) < 2:
+    jobs = min(int(jobs), len(pending))
+    if jobs < 2:
         return {name: _run_set(name) for name in names}
     import multiprocessing  # deferred: only a parallel warm-up starts processes
     from concurrent.futures import ProcessPoolExecutor
