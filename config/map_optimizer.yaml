@@ -46,7 +46,7 @@ super4dr_map_optimizer:
         final_lr_fraction: 1.0      # the rates decay to this fraction by the end of the run (1: constant)
         reg_weight: 0.01            # pull toward the odometry's pose
       heldout_align:                # held-out views' poses aligned to their images (map frozen) for the *_aligned metrics
-        iterations: 50              # Adam steps per held-out view (0: off; metrics at the given poses are always there)
+        iterations: 30              # Adam steps per held-out view (0: off; metrics at the given poses are always there)
         lr_rotation: 0.001
         lr_translation: 0.001
         width: 160                  # coarse to fine: the first steps at this width (0: the render width throughout),

@@ -56,7 +56,7 @@ def test_optimize_cli_writes_the_dense_map_and_improves_the_images(small_recordi
     assert [e["iteration"] for e in metrics["evaluations"]] == [60, 120]
     assert metrics["evaluations"][-1]["test_psnr_db"] == pytest.approx(metrics["test_psnr_db"], abs=0.01)
     # by default the held-out views are scored again with their poses aligned to their images (the map frozen)
-    assert metrics["heldout_alignment"]["iterations"] == 50 and metrics["test_psnr_aligned_db"] > 14.0
+    assert metrics["heldout_alignment"]["iterations"] == 30 and metrics["test_psnr_aligned_db"] > 14.0
     printed = json.loads(capsys.readouterr().out)
     assert printed["gaussians"] == metrics["gaussians"]
 

@@ -131,8 +131,9 @@ def test_optimize_cli_refines_poses_on_request(street_recording, tmp_path, capsy
 def test_heldout_alignment_finds_the_pose_error_of_held_out_views(street_recording, tmp_path):
     """Held-out views with perturbed poses (0.8 deg, 10 cm) in a map trained on true ones: their test-time pose
     alignment (the map frozen) brings the poses back toward the truth and their PSNR up; the metrics at the given
-    poses are still reported, and nothing is aligned with the alignment off. Measured (40 steps at 80 px, 10 at the
-    render width, 160): 0.8 -> 0.23 deg, 0.10 -> 0.054 m, 17.0 -> 18.5 dB (all 50 at 160: 0.11 deg, 0.05 m, 18.6)."""
+    poses are still reported, and nothing is aligned with the alignment off. Measured (the default 30 steps: 20 at
+    80 px, 10 at the render width, 160): 0.8 -> 0.15 deg, 0.10 -> 0.071 m, 16.8 -> 18.4 dB (50 steps, 40 at 80 px:
+    0.19 deg, 0.064 m, 18.4 dB)."""
     inp = load_recording(street_recording(6.0, 3), poses="ground_truth")
     # aligned at half the render width (as the node's default: 320 px renders, 160 px alignment)
     cfg = from_dict(MapOptimizerConfig, {"iterations": 150, "holdout_every": 4, "seed": 0, "width": 160,

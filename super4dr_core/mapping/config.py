@@ -91,7 +91,7 @@ class HeldoutAlignConfig:
     so that an error of the given pose (the odometry's) is not counted as an error of the map. The metrics at the
     given poses are always reported too; a cancelled job skips the alignment."""
 
-    iterations: int = bounded(50, 0)  # Adam steps per held-out view (0: off, metrics at the given poses only)
+    iterations: int = bounded(30, 0)  # Adam steps per held-out view (0: off, metrics at the given poses only)
     lr_rotation: float = bounded(1e-3, 0.0)  # Adam learning rate of the rotation vector (rad)
     lr_translation: float = bounded(1e-3, 0.0)  # Adam learning rate of the translation (x scene scale)
     # coarse to fine (a render costs (width / render width)^2):
