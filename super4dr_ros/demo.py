@@ -139,8 +139,7 @@ def main(argv: list[str] | None = None) -> int:
         probe.close()
         stop(odom)
         stop(mapper)
-    demo.timings["total"] = time.monotonic() - t0
-    _report(demo)
+    _report(demo, t0)
     return 0 if len(demo.odoms) == demo.n_scans and (not demo.mapping or demo.dense is not None) else 1
 
 
@@ -262,14 +261,16 @@ def _collect_map(demo: _Demo, probe: Any) -> None:
               f"see {demo.out / 'map_optimizer_node.log'}", flush=True)
 
 
-def _report(demo: _Demo) -> None:
-    """metrics.json and report.md: the odometry against the ground truth, the maps against the reference."""
+def _report(demo: _Demo, t0: float) -> None:
+    """metrics.json and report.md: the odometry against the ground truth, the maps against the reference; the
+    timings from `t0` (the demo's start, monotonic)."""
     from msg_adapters.builders import odometry_to_pose
     from super4dr_core.eval.report import write_report
     from super4dr_core.eval.trajectory import evaluate_odometry, world_in_odom
     from super4dr_core.types import Trajectory
 
     out = demo.out
+    t = time.monotonic()
     stamps, poses = zip(*(odometry_to_pose(m) for m in demo.odoms)) if demo.odoms else ((), ())
     est = Trajectory(list(stamps), list(poses))
     metrics = evaluate_odometry(demo.gt, est).as_dict()
@@ -283,6 +284,8 @@ def _report(demo: _Demo) -> None:
     if pose_error:
         metrics["keyframe_pose_error"] = pose_error
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    demo.timings["evaluation against the references"] = time.monotonic() - t
+    demo.timings["total (before the report's figures)"] = time.monotonic() - t0
     what = f"{demo.what}; odom_node's registration: {ODOMETRY_MODE[demo.planar]}"
     report = write_report(out, recording=what, gt=demo.gt, est=est, odometry=metrics, maps=maps.maps,
                           map_metrics=maps.metrics, reference=maps.reference, job_dir=maps.job_dir,
@@ -300,7 +303,7 @@ def _report(demo: _Demo) -> None:
               f"{e['rotation_mean_deg']:.2f} deg; between keyframes {e['relative_translation_rmse_m']:.3f} m, "
               f"{e['relative_rotation_mean_deg']:.2f} deg")
     print(f"demo: wrote {report} (figures beside it), trajectory.tum, trajectory_kitti.txt, map.ply, config.yaml, "
-          f"metrics.json in {out}; {demo.timings['total'] / 60:.1f} min")
+          f"metrics.json in {out}; {(time.monotonic() - t0) / 60:.1f} min in all")
 
 
 def _keyframe_pose_error(job_dir: Path | None, bag: Path, gt, T_odom_world: np.ndarray) -> dict:
@@ -360,9 +363,10 @@ def _maps(out: Path, bag: Path, dense: np.ndarray | None, mapping: bool, T_odom_
         maps["optimized map (map_optimizer_node)"] = (pts, cols)
     if reference is not None and mapping and len(raw):
         cams = [k.camera for k in KeyframeSpool(out / "spool").keyframes()]
-        metrics = {k: v.as_dict() for k, v in evaluate_maps_in_views({k: p for k, (p, _) in maps.items()},
-                                                                      reference, cams).items()}
         reference = crop_to_views(reference, cams)
+        metrics = {k: v.as_dict() for k, v in evaluate_maps_in_views({k: p for k, (p, _) in maps.items()},
+                                                                      reference, cams,
+                                                                      reference_cropped=True).items()}
     return _ReportMaps(maps=maps, metrics=metrics, reference=reference, job_dir=job_dir, job_metrics=job_metrics)
 
 

@@ -33,6 +33,22 @@ def test_crop_to_views():
     assert len(crop_to_views(pts, [forward_camera()], max_depth_m=40)) == 1
 
 
+def test_crop_to_views_is_the_union_of_every_cameras_view_in_order():
+    """Each camera tests only the points no camera before it saw: the result is still every point some camera sees
+    within the depth, in the input order, as one mask per camera over all points gives it."""
+    from test_mapping_modules import forward_camera
+
+    rng = np.random.default_rng(0)
+    pts = np.c_[rng.uniform(-30, 90, 5000), rng.uniform(-20, 20, 5000), rng.uniform(-2, 6, 5000)]
+    cams = [forward_camera(x) for x in (0.0, 15.0, 30.0, 45.0)]
+    union = np.zeros(len(pts), bool)
+    for cam in cams:
+        union |= cam.in_view(pts, far=40.0)[2]
+    assert 0 < union.sum() < len(pts)
+    np.testing.assert_array_equal(crop_to_views(pts, cams, max_depth_m=40.0), pts[union])
+    np.testing.assert_array_equal(crop_to_views(pts[union], cams, max_depth_m=40.0), pts[union])
+
+
 def test_maps_are_compared_inside_the_views_only():
     from test_mapping_modules import forward_camera
 
@@ -47,6 +63,8 @@ def test_maps_are_compared_inside_the_views_only():
     assert m["good"].fscore == 1.0 and m["good"].reference_points == 2
     assert m["with_far_extra"].precision == 1.0 and m["with_far_extra"].points == 2  # beyond the crop: no error
     assert evaluate_maps_in_views(est, ref + [0, 0, -50], [cam], max_depth_m=40) == {}
+    cropped = crop_to_views(ref, [cam], max_depth_m=40)  # a reference cropped once serves several evaluations
+    assert evaluate_maps_in_views(est, cropped, [cam], max_depth_m=40, threshold_m=0.3, reference_cropped=True) == m
 
 
 def test_image_metrics():

@@ -33,8 +33,8 @@ def evaluate_map(estimate: np.ndarray, reference: np.ndarray, *, threshold_m: fl
     ref = np.asarray(reference, np.float64).reshape(-1, 3)
     if len(est) == 0 or len(ref) == 0:
         raise EvaluationError(f"map metrics need points on both sides (estimate {len(est)}, reference {len(ref)})")
-    d_er, _ = cKDTree(ref).query(est, k=1)
-    d_re, _ = cKDTree(est).query(ref, k=1)
+    d_er, _ = cKDTree(ref).query(est, k=1, workers=-1)  # every core: the same distances
+    d_re, _ = cKDTree(est).query(ref, k=1, workers=-1)
     p = float((d_er < threshold_m).mean())
     r = float((d_re < threshold_m).mean())
     f = 2 * p * r / (p + r) if p + r > 0 else 0.0
@@ -46,16 +46,21 @@ def crop_to_views(points: np.ndarray, cameras, *, max_depth_m: float = 40.0) -> 
     """The points inside at least one camera's frustum within max_depth_m (what the images could show)."""
     pts = np.asarray(points, np.float64)
     seen = np.zeros(len(pts), bool)
-    for cam in cameras:
-        seen |= cam.in_view(pts, far=max_depth_m)[2]
+    for cam in cameras:  # each camera tests only the points no camera before it saw (the same set, less work)
+        unseen = np.flatnonzero(~seen)
+        if not len(unseen):
+            break
+        seen[unseen[cam.in_view(pts[unseen], far=max_depth_m)[2]]] = True
     return pts[seen]
 
 
 def evaluate_maps_in_views(estimates: dict[str, np.ndarray], reference: np.ndarray, cameras, *,
-                           max_depth_m: float = 40.0, threshold_m: float = 0.3) -> dict[str, MapMetrics]:
+                           max_depth_m: float = 40.0, threshold_m: float = 0.3,
+                           reference_cropped: bool = False) -> dict[str, MapMetrics]:
     """Metrics of each estimate against the reference, every cloud cropped alike to what the cameras show (a
-    point beyond the crop counts on neither side). Estimates with no point in the views are left out."""
-    ref = crop_to_views(reference, cameras, max_depth_m=max_depth_m)
+    point beyond the crop counts on neither side). Estimates with no point in the views are left out.
+    `reference_cropped`: the reference is `crop_to_views` of these cameras already (not cropped again)."""
+    ref = reference if reference_cropped else crop_to_views(reference, cameras, max_depth_m=max_depth_m)
     out: dict[str, MapMetrics] = {}
     if not len(ref):
         return out
