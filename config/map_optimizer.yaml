@@ -29,7 +29,7 @@ super4dr_map_optimizer:
       width: 320                    # render width; images are downscaled to it
       coarse_to_fine:               # the first iterations at a coarser width (cheaper; the map's layout needs no detail)
         width: 160                  # 0, or not below the render width: off
-        fraction: 0.5               # of the iterations
+        fraction: 0.8               # of the iterations
       max_gaussians: 300000
       modules:
         ground_completion: true

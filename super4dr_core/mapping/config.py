@@ -107,7 +107,7 @@ class CoarseToFineConfig:
     the cost; the view priors are built at each resolution."""
 
     width: int = bounded(160, 0)  # the early iterations' width (0, or not below the render width: off)
-    fraction: float = bounded(0.5, 0.0, 1.0)  # of the iterations at that width (0: off)
+    fraction: float = bounded(0.8, 0.0, 1.0)  # of the iterations at that width (0: off)
 
 
 @dataclass

@@ -189,6 +189,7 @@ def rasterize_backward(sorted_g, boxes, offsets, width, height, tile, tiles_x, f
     every pixel sees the gaussians it composited in reverse order, and each intersection's gradient sums its
     pixels in row order, as a per-pixel loop would. Every intersection belongs to one tile and a tile to one
     task, so the accumulation needs no atomics; `reduce_gradients` sums them per gaussian. `order`: as the forward's.
+    The tile's per-pixel inputs are copied to local buffers and an intersection's sums kept in locals, written once.
     """
     m, width_g = sorted_g.shape
     nf = width_g - 6
@@ -200,30 +201,45 @@ def rasterize_backward(sorted_g, boxes, offsets, width, height, tile, tiles_x, f
         tx0 = (t % tiles_x) * tile
         ty0 = (t // tiles_x) * tile
         x_end, y_end = min(tx0 + tile, width), min(ty0 + tile, height)
-        # per pixel of the tile: transmittance, the running sum behind and the last composited gaussian
+        # per pixel of the tile: transmittance, the running sum behind and the last composited gaussian; its last
+        # index + 1, the alpha gradient's term (grad_alpha * final T) and the output's gradient
         T = np.ones((tile, tile), sorted_g.dtype)
         acc = np.zeros((tile, tile, nf), sorted_g.dtype)
         last_f = np.zeros((tile, tile, nf), sorted_g.dtype)
         last_alpha = np.zeros((tile, tile), sorted_g.dtype)
+        stop = np.zeros((tile, tile), np.int64)
+        g_alpha = np.zeros((tile, tile), sorted_g.dtype)
+        g_out = np.zeros((tile, tile, nf), sorted_g.dtype)
+        g_feat = np.zeros(nf, sorted_g.dtype)
         k_end = start
         for py in range(ty0, y_end):
             for px in range(tx0, x_end):
-                T[py - ty0, px - tx0] = final_t[py, px]
+                ly, lx = py - ty0, px - tx0
+                T[ly, lx] = final_t[py, px]
+                stop[ly, lx] = last[py, px]
+                g_alpha[ly, lx] = grad_alpha[py, px] * final_t[py, px]
+                for c in range(nf):
+                    g_out[ly, lx, c] = grad_out[py, px, c]
                 k_end = max(k_end, last[py, px])
         for k in range(k_end - 1, start - 1, -1):
             g = sorted_g[k]
             x0, x1, y0, y1 = _pixel_box(g, boxes[k], tx0, ty0, x_end, y_end)
+            if x0 >= x1 or y0 >= y1:
+                continue
+            mx, my = g[0], g[1]
             ca, cb, cc = g[2], g[3], g[4]
             opac = g[5]
+            d_mx = d_my = d_ca = d_cb = d_cc = d_op = 0.0
+            for c in range(nf):
+                g_feat[c] = 0.0
             for py in range(y0, y1):
-                fy = py + 0.5
+                dy = my - (py + 0.5)
                 ly = py - ty0
                 for px in range(x0, x1):
-                    if k >= last[py, px]:
-                        continue
                     lx = px - tx0
-                    dx = g[0] - (px + 0.5)
-                    dy = g[1] - fy
+                    if k >= stop[ly, lx]:
+                        continue
+                    dx = mx - (px + 0.5)
                     power = -0.5 * (ca * dx * dx + cc * dy * dy) - cb * dx * dy
                     if power > 0.0 or power < POWER_MIN:
                         continue
@@ -232,7 +248,8 @@ def rasterize_backward(sorted_g, boxes, offsets, width, height, tile, tiles_x, f
                     alpha = min(ALPHA_MAX, raw)
                     if alpha < ALPHA_MIN:
                         continue
-                    Tp = T[ly, lx] / (1.0 - alpha)
+                    inv = 1.0 / (1.0 - alpha)
+                    Tp = T[ly, lx] * inv
                     T[ly, lx] = Tp
                     w = alpha * Tp
                     la = last_alpha[ly, lx]
@@ -242,23 +259,25 @@ def rasterize_backward(sorted_g, boxes, offsets, width, height, tile, tiles_x, f
                         a_c = la * last_f[ly, lx, c] + (1.0 - la) * acc[ly, lx, c]
                         acc[ly, lx, c] = a_c
                         last_f[ly, lx, c] = f
-                        go = grad_out[py, px, c]
+                        go = g_out[ly, lx, c]
                         d_alpha += (f - a_c) * go
-                        grad[k, 6 + c] += w * go
-                    d_alpha *= Tp
-                    d_alpha += grad_alpha[py, px] * final_t[py, px] / (1.0 - alpha)
+                        g_feat[c] += w * go
+                    d_alpha = d_alpha * Tp + g_alpha[ly, lx] * inv
                     last_alpha[ly, lx] = alpha
                     if raw >= ALPHA_MAX:
                         continue  # clamped: alpha does not depend on G or the opacity
-                    grad[k, 5] += G * d_alpha
+                    d_op += G * d_alpha
                     dG = opac * d_alpha
                     gdx = G * dx
                     gdy = G * dy
-                    grad[k, 0] += dG * (-gdx * ca - gdy * cb)
-                    grad[k, 1] += dG * (-gdy * cc - gdx * cb)
-                    grad[k, 2] += dG * (-0.5 * gdx * dx)
-                    grad[k, 3] += dG * (-gdx * dy)
-                    grad[k, 4] += dG * (-0.5 * gdy * dy)
+                    d_mx += dG * (-gdx * ca - gdy * cb)
+                    d_my += dG * (-gdy * cc - gdx * cb)
+                    d_ca += dG * (-0.5 * gdx * dx)
+                    d_cb += dG * (-gdx * dy)
+                    d_cc += dG * (-0.5 * gdy * dy)
+            grad[k, 0], grad[k, 1], grad[k, 2], grad[k, 3], grad[k, 4], grad[k, 5] = d_mx, d_my, d_ca, d_cb, d_cc, d_op
+            for c in range(nf):
+                grad[k, 6 + c] = g_feat[c]
     return grad
 
 
