@@ -16,6 +16,7 @@ super4dr_map_optimizer:
       max_pose_gap_s: 0.5           # images and scans in longer odometry gaps are dropped
       min_range_m: 1.0              # radar points kept for the map
       max_range_m: 80.0
+      smooth_window_s: 1.0          # an image's pose: the odometry's yaw and x y z fitted by a quadratic over this window (0: off)
     spool_dir: $ROS_HOME/super4dr/map_optimizer/spool  # keyframes + scans land here as they arrive; a restart resumes it
     spool_max_bytes: 2000000000          # the spool's bound: past it the oldest scans go, then the oldest keyframes
     output_dir: $ROS_HOME/super4dr/map_optimizer  # each ~/optimize call writes job_<n>/ here

@@ -148,6 +148,7 @@ class MapOptimizerNode(Node):
         if self.job is not None and not self.job.finished:
             response.success, response.message = False, f"job {self.job.job_id} is running"
             return response
+        self._guard(self.gatherer.finish)  # the images still waiting for the odometry's smoothing window
         if len(self.spool) == 0:
             response.success, response.message = False, "no keyframes gathered yet"
             return response

@@ -1,9 +1,11 @@
-"""Keyframe gathering and the spool (pure core): posing by interpolation, spacing, crash-safe resume."""
+"""Keyframe gathering and the spool (pure core): posing by interpolation, the smoothed keyframe poses, spacing,
+crash-safe resume."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from super4dr_core.mapping.gather import GatherConfig, KeyframeGatherer
 from super4dr_core.mapping.spool import KeyframeSelector, KeyframeSpool, SpoolError
@@ -29,7 +31,7 @@ def _image(value: int) -> np.ndarray:
 def test_items_wait_for_odometry_and_are_posed_by_interpolation(tmp_path):
     spool = KeyframeSpool(tmp_path / "spool")
     T_base_radar = _pose(2.0)
-    g = KeyframeGatherer(spool, GatherConfig(min_distance_m=0.5), T_base_radar, np.eye(4))
+    g = KeyframeGatherer(spool, GatherConfig(min_distance_m=0.5, smooth_window_s=0.0), T_base_radar, np.eye(4))
     g.add_scan(150, np.array([[5.0, 0.0, 0.0], [0.1, 0.0, 0.0]]))  # the second point is inside min_range
     g.add_image(150, _image(10), K, 80, 60)
     assert spool.scans == 0 and len(spool) == 0  # no odometry yet
@@ -47,8 +49,8 @@ def test_items_wait_for_odometry_and_are_posed_by_interpolation(tmp_path):
 
 def test_the_last_image_before_the_intrinsics_waits_for_them_and_a_wrong_size_is_dropped(tmp_path):
     spool = KeyframeSpool(tmp_path / "spool")
-    g = KeyframeGatherer(spool, GatherConfig(min_distance_m=0.0, min_angle_deg=0.0, max_interval_s=0.0), np.eye(4),
-                         np.eye(4))
+    cfg = GatherConfig(min_distance_m=0.0, min_angle_deg=0.0, max_interval_s=0.0, smooth_window_s=0.0)
+    g = KeyframeGatherer(spool, cfg, np.eye(4), np.eye(4))
     g.add_pose(100, _pose(0.0))
     assert g.add_camera_image(110, _image(1)) and g.add_camera_image(120, _image(2))  # no camera_info yet
     g.add_pose(300, _pose(1.0))
@@ -66,7 +68,8 @@ def test_the_last_image_before_the_intrinsics_waits_for_them_and_a_wrong_size_is
 
 
 def test_keyframe_spacing_gaps_and_resume(tmp_path):
-    cfg = GatherConfig(min_distance_m=1.0, min_angle_deg=10.0, max_interval_s=0.0, max_pose_gap_s=0.5)
+    cfg = GatherConfig(min_distance_m=1.0, min_angle_deg=10.0, max_interval_s=0.0, max_pose_gap_s=0.5,
+                       smooth_window_s=0.0)
     spool = KeyframeSpool(tmp_path / "spool")
     g = KeyframeGatherer(spool, cfg, np.eye(4), np.eye(4))
     for i in range(11):  # 0.25 m per 0.1 s
@@ -88,9 +91,97 @@ def test_keyframe_spacing_gaps_and_resume(tmp_path):
     assert len(spool2) == 4 and spool2.keyframe_meta()[-1]["index"] == 3
 
 
+def _drive(t: np.ndarray) -> np.ndarray:
+    """T_odom_base along a curve whose yaw and position are quadratics of time (s), with a constant tilt."""
+    out = np.tile(np.eye(4), (len(t), 1, 1))
+    out[:, :3, :3] = Rotation.from_euler("ZYX", np.column_stack([0.3 + 0.2 * t + 0.05 * t ** 2,
+                                                                 np.full_like(t, 0.02), np.full_like(t, -0.01)])
+                                         ).as_matrix()
+    out[:, :3, 3] = np.column_stack([8.0 * t + 0.4 * t ** 2, 1.5 * t - 0.3 * t ** 2, 0.05 * t ** 2])
+    return out
+
+
+def _yaw_deg(T: np.ndarray) -> float:
+    return float(np.degrees(Rotation.from_matrix(T[:3, :3]).as_euler("ZYX")[0]))
+
+
+def test_keyframe_poses_are_the_odometry_smoothed_over_the_window(tmp_path):
+    every = GatherConfig(min_distance_m=0.0, min_angle_deg=0.0, max_interval_s=0.0, smooth_window_s=1.0)
+    t = np.arange(0, 61) / 15.0  # 4 s of odometry at 15 Hz
+    truth = _drive(t)
+    rng = np.random.default_rng(3)
+    noisy = truth.copy()  # per-pose yaw (0.5 deg) and position (5 cm) noise, as a scan-to-scan odometry's
+    yaw_noise = Rotation.from_euler("Z", rng.normal(0, np.radians(0.5), (len(t), 1))).as_matrix()
+    noisy[:, :3, :3] = yaw_noise @ truth[:, :3, :3]
+    noisy[:, :3, 3] += rng.normal(0, 0.05, (len(t), 3))
+    stamps = [int(round(x * 1e9)) for x in t]
+    images = np.arange(5, 58, 4)  # images halfway between poses
+    image_ns = [(stamps[i] + stamps[i + 1]) // 2 for i in images]
+    errors = {}
+    for name, poses in (("exact", truth), ("noisy", noisy)):
+        for window in (0.0, 1.0):
+            spool = KeyframeSpool(tmp_path / f"{name}_{window}")
+            g = KeyframeGatherer(spool, GatherConfig(**{**every.__dict__, "smooth_window_s": window}), np.eye(4),
+                                 np.eye(4))
+            for s in image_ns:
+                g.add_image(s, _image(1), K, 80, 60)
+            for k, (s, T) in enumerate(zip(stamps, poses)):
+                g.add_pose(s, T)
+                if window and k == 40:  # placed once the odometry is half the window (0.5 s) past them
+                    placed = [kf.stamp_ns for kf in spool.keyframes()]
+                    assert placed and max(placed) <= stamps[40] - 5e8 < image_ns[len(placed)]
+            if window:
+                waiting = sum(s + 5e8 > stamps[-1] for s in image_ns)  # for poses past the end
+                assert waiting == 2 and len(spool) == len(images) - waiting
+                g.finish()  # placed with the poses there are (one-sided windows)
+            assert len(spool) == len(images)
+            est = [kf.camera.T_world_camera for kf in spool.keyframes()]
+            ref = _drive(np.asarray(image_ns) * 1e-9)
+            errors[name, window] = (np.array([abs(_yaw_deg(a) - _yaw_deg(b)) for a, b in zip(est, ref)]),
+                                    np.array([np.linalg.norm(a[:3, 3] - b[:3, 3]) for a, b in zip(est, ref)]))
+            # roll and pitch are the interpolated ones (constant here)
+            np.testing.assert_allclose([Rotation.from_matrix(a[:3, :3]).as_euler("ZYX")[1:] for a in est],
+                                       [[0.02, -0.01]] * len(est), atol=0.02 if name == "noisy" else 1e-9)
+    # a quadratic drive is what the fit recovers: exactly, where interpolation between poses cuts its curve
+    yaw_fit, pos_fit = errors["exact", 1.0]
+    assert yaw_fit.max() < 1e-9 and pos_fit.max() < 1e-9
+    assert errors["exact", 0.0][1].max() > 1e-4
+    # on the noisy odometry the smoothed poses are closer to the drive, in yaw and in position
+    for i in (0, 1):
+        assert errors["noisy", 1.0][i].mean() < 0.6 * errors["noisy", 0.0][i].mean()
+
+    # the selector decides on the interpolated poses: smoothing moves the keyframes, not which images they are
+    chosen = {}
+    for window in (0.0, 1.0):
+        spool = KeyframeSpool(tmp_path / f"spaced_{window}")
+        g = KeyframeGatherer(spool, GatherConfig(min_distance_m=1.0, min_angle_deg=2.0, smooth_window_s=window),
+                             np.eye(4), np.eye(4))
+        for k, (s, T) in enumerate(zip(stamps, noisy)):
+            g.add_pose(s, T)
+            g.add_image(s + 1, _image(1), K, 80, 60)
+        g.finish()
+        chosen[window] = [kf.stamp_ns for kf in spool.keyframes()]
+    assert len(chosen[0.0]) > 10 and chosen[1.0] == chosen[0.0]
+
+
+def test_smoothing_stays_on_its_side_of_an_odometry_gap(tmp_path):
+    cfg = GatherConfig(min_distance_m=0.0, min_angle_deg=0.0, max_interval_s=0.0, max_pose_gap_s=0.5,
+                       smooth_window_s=1.0)
+    spool = KeyframeSpool(tmp_path / "spool")
+    g = KeyframeGatherer(spool, cfg, np.eye(4), np.eye(4))
+    t = np.r_[np.arange(0, 16) / 15.0, 1.0 + 0.6 + np.arange(0, 16) / 15.0]  # a 0.67 s gap after 1 s
+    T = _drive(t)
+    T[16:, 0, 3] += 5.0  # the odometry jumped across the gap: the poses after it must not pull the image
+    g.add_image(int(0.95e9), _image(1), K, 80, 60)  # 0.05 s before the gap, its window reaching across it
+    for s, pose in zip(t, T):
+        g.add_pose(int(round(s * 1e9)), pose)
+    (kf,) = spool.keyframes()
+    np.testing.assert_allclose(kf.camera.T_world_camera[:3, 3], _drive(np.array([0.95]))[0, :3, 3], atol=1e-9)
+
+
 def test_spool_ignores_half_written_files_and_loads_a_mapping_input(tmp_path):
     spool = KeyframeSpool(tmp_path / "s")
-    g = KeyframeGatherer(spool, GatherConfig(), np.eye(4), np.eye(4))
+    g = KeyframeGatherer(spool, GatherConfig(smooth_window_s=0.0), np.eye(4), np.eye(4))
     rng = np.random.default_rng(0)
     g.add_pose(0, _pose(0.0))
     g.add_scan(0, rng.uniform(2, 10, (200, 3)))

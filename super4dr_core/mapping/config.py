@@ -22,10 +22,14 @@ class GatherConfig:
     min_range_m: float = 1.0  # radar points kept for the map
     max_range_m: float = bounded(80.0, 0.0)  # radar points further away are not kept for the map
     buffer_s: float = 10.0  # how long odometry poses and waiting items are kept
+    smooth_window_s: float = bounded(1.0, 0.0)  # keyframe poses: the odometry's yaw and x y z smoothed over this
+    # window centred on the image (a local quadratic fit, as a Savitzky-Golay filter; 0: off, the interpolated pose)
 
     def validate(self) -> None:
         if self.max_pose_gap_s <= 0 or self.buffer_s <= 0 or not 0 <= self.min_range_m < self.max_range_m:
             raise ConfigError("keyframes: max_pose_gap_s > 0, buffer_s > 0 and 0 <= min_range_m < max_range_m")
+        if self.smooth_window_s >= self.buffer_s:
+            raise ConfigError("keyframes: smooth_window_s must be shorter than buffer_s (the poses kept)")
 
 
 @dataclass

@@ -4,6 +4,10 @@ Scans and images wait until the odometry covers their stamp; then each is posed 
 around it (T_odom_base), placed through the extrinsics (T_base_radar, T_radar_camera) and spooled: every scan's
 points go to the world map, and an image becomes a keyframe when the `KeyframeSelector` says so. Items whose
 stamp falls in a gap of the odometry longer than `max_pose_gap_s`, or before it started, are dropped (counted).
+An image's pose is smoothed (`smooth_window_s`): it waits until the odometry is half the window past it, then its
+yaw and position are those of a quadratic fitted to the odometry's over the window (a fixed-lag Savitzky-Golay
+filter; roll and pitch stay interpolated). The selector still decides on the interpolated pose, so smoothing moves
+the keyframes, never changes which images they are. `finish` places what still waits with the poses there are.
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from super4dr_core.geometry import interpolate_pose
 from super4dr_core.mapping.config import GatherConfig
@@ -50,6 +55,8 @@ class KeyframeGatherer:
         self._images: deque[tuple[int, np.ndarray, np.ndarray, int, int]] = deque()
         self._camera: tuple[np.ndarray, int, int] | None = None  # K, width, height (`set_camera`)
         self._waiting: tuple[int, np.ndarray] | None = None  # the last image before the intrinsics
+        self._half_ns = int(config.smooth_window_s * 0.5e9)  # an image waits this long past its stamp
+        self._finishing = False
 
     def set_camera(self, K: np.ndarray, width: int, height: int) -> bool:
         """The camera's intrinsics (from its first camera_info; later calls change nothing). The last image that
@@ -106,14 +113,36 @@ class KeyframeGatherer:
             return False
         return interpolate_pose(T0, T1, (stamp_ns - s0) / (s1 - s0)) if s1 > s0 else T1.copy()
 
+    def camera_pose_at(self, stamp_ns: int) -> tuple[np.ndarray, np.ndarray] | None | bool:
+        """T_odom_base for an image at `stamp_ns`: `pose_at`'s and the same smoothed over `smooth_window_s`; None
+        while the odometry has not reached half the window past it (unless finishing), False if it never will."""
+        T = self.pose_at(stamp_ns)
+        if T is None or T is False:
+            return T
+        if self._half_ns == 0:
+            return T, T
+        if self._poses[-1][0] < stamp_ns + self._half_ns and not self._finishing:
+            return None
+        return T, smoothed_pose(self._poses, stamp_ns, T, self._half_ns, int(self.config.max_pose_gap_s * 1e9))
+
+    def finish(self) -> None:
+        """The end of the input (a job starts, the bag ends): images waiting for the odometry to pass them by half
+        the smoothing window are placed with the poses there are."""
+        self._finishing = True
+        try:
+            self._flush()
+        finally:
+            self._finishing = False
+
     def _flush(self) -> None:
         horizon = int(self.config.buffer_s * 1e9)
-        for queue, handle in ((self._scans, self._place_scan), (self._images, self._place_image)):
+        for queue, handle, pose in ((self._scans, self._place_scan, self.pose_at),
+                                    (self._images, self._place_image, self.camera_pose_at)):
             while queue and queue[-1][0] - queue[0][0] > horizon:  # odometry stalled: waiting items are bounded
                 queue.popleft()
                 self.stats.dropped += 1
             while queue:
-                T = self.pose_at(queue[0][0])
+                T = pose(queue[0][0])
                 if T is None:
                     break
                 item = queue.popleft()
@@ -128,9 +157,34 @@ class KeyframeGatherer:
         self.spool.add_points(xyz @ T[:3, :3].T + T[:3, 3])
         self.stats.scans += 1
 
-    def _place_image(self, item: tuple, T_odom_base: np.ndarray) -> None:
+    def _place_image(self, item: tuple, poses: tuple[np.ndarray, np.ndarray]) -> None:
         stamp, image, K, w, h = item
-        T_world_camera = T_odom_base @ self.T_base_camera
-        if self.selector.accept(stamp, T_world_camera):
-            self.spool.add_keyframe(image, Camera.from_pose(K, T_world_camera, w, h), stamp)
+        T_odom_base, T_smoothed = poses
+        if self.selector.accept(stamp, T_odom_base @ self.T_base_camera):
+            self.spool.add_keyframe(image, Camera.from_pose(K, T_smoothed @ self.T_base_camera, w, h), stamp)
             self.stats.keyframes += 1
+
+
+def smoothed_pose(poses, stamp_ns: int, T_interp: np.ndarray, half_ns: int, max_gap_ns: int) -> np.ndarray:
+    """`T_interp` (the pose at `stamp_ns`) with its yaw and position replaced by a quadratic's, fitted by least
+    squares to the `poses` ((stamp_ns, T) in time order) within `half_ns` of the stamp and joined to it by no gap
+    over `max_gap_ns`, evaluated at the stamp. Fewer than four such poses: `T_interp` unchanged."""
+    stamps = np.fromiter((p[0] for p in poses), np.int64, len(poses))
+    lo = int(np.searchsorted(stamps, stamp_ns - half_ns, "left"))
+    hi = int(np.searchsorted(stamps, stamp_ns + half_ns, "right"))
+    j = int(np.searchsorted(stamps, stamp_ns))  # the first pose at or after the stamp
+    gaps = np.flatnonzero(np.diff(stamps[lo:hi]) > max_gap_ns) + lo  # a gap between i and i + 1
+    lo = max([lo, *(g + 1 for g in gaps if g + 1 <= j - 1)])
+    hi = min([hi, *(g + 1 for g in gaps if g + 1 >= j)])
+    if hi - lo < 4:
+        return T_interp
+    Ts = np.stack([poses[i][1] for i in range(lo, hi)])
+    tau = (stamps[lo:hi] - stamp_ns) * 1e-9
+    yaw0, pitch, roll = Rotation.from_matrix(T_interp[:3, :3]).as_euler("ZYX")
+    dyaw = Rotation.from_matrix(Ts[:, :3, :3]).as_euler("ZYX")[:, 0] - yaw0
+    dyaw = (dyaw + np.pi) % (2 * np.pi) - np.pi  # about the stamp's yaw: no wrap inside the window
+    fit = np.polynomial.polynomial.polyfit(tau, np.column_stack([dyaw, Ts[:, :3, 3]]), 2)[0]  # the value at tau 0
+    out = T_interp.copy()
+    out[:3, :3] = Rotation.from_euler("ZYX", [yaw0 + fit[0], pitch, roll]).as_matrix()
+    out[:3, 3] = fit[1:]
+    return out

@@ -55,8 +55,9 @@ def load_recording(path: str | Path, *, poses: str = "odometry", config=None, ra
     `KeyframeGatherer` as map_optimizer_node (a spool in a temporary folder), then read like the node's spool.
 
     `poses`: "odometry" (the geometric odometry over the radar topic: what a robot has) or "ground_truth" (the
-    Odometry topic `gt_topic`: isolates the mapping). Where the bag has `gt_topic`, the keyframes' true camera poses
-    are `reference_poses` (for the pose-refinement metrics; with odometry poses they are read, never used).
+    Odometry topic `gt_topic`: isolates the mapping; not smoothed, `smooth_window_s` is 0 for it). Where the bag
+    has `gt_topic`, the keyframes' true camera poses are `reference_poses` (for the pose-refinement metrics; with
+    odometry poses they are read, never used).
     `keyframes`: the gatherer's keyframe selection and map range (map_optimizer_node's `keyframes.*`); default every
     `every`-th image and every point the odometry kept."""
     path = Path(path)
@@ -67,6 +68,8 @@ def load_recording(path: str | Path, *, poses: str = "odometry", config=None, ra
     if keyframes is None:  # every image (all criteria 0) and the odometry's static points at any range
         keyframes = GatherConfig(min_distance_m=0.0, min_angle_deg=0.0, max_interval_s=0.0, min_range_m=0.0,
                                  max_range_m=1e9)
+    if poses == "ground_truth":  # true poses are not smoothed
+        keyframes = replace(keyframes, smooth_window_s=0.0)
     pipeline = OdometryPipeline(config)
     intr = None
     k_img = 0
@@ -111,6 +114,7 @@ def load_recording(path: str | Path, *, poses: str = "odometry", config=None, ra
                 k_img += 1
         if intr is None:
             raise BagError(f"no {info_topic} message in {path}: the camera intrinsics are unknown")
+        gatherer.finish()  # the images in the odometry's last half smoothing window
         if not len(spool):
             raise BagError(f"no images on {image_topic} in {path} within the trajectory")
         loaded = spool.load(voxel_size_m=config.map.voxel_size_m, max_keyframes=max_keyframes)
