@@ -165,18 +165,22 @@ def test_keyframe_poses_are_the_odometry_smoothed_over_the_window(tmp_path):
 
 
 def test_smoothing_stays_on_its_side_of_an_odometry_gap(tmp_path):
-    cfg = GatherConfig(min_distance_m=0.0, min_angle_deg=0.0, max_interval_s=0.0, max_pose_gap_s=0.5,
+    cfg = GatherConfig(min_distance_m=0.0, min_angle_deg=0.0, max_interval_s=0.0, max_pose_gap_s=0.2,
                        smooth_window_s=1.0)
     spool = KeyframeSpool(tmp_path / "spool")
     g = KeyframeGatherer(spool, cfg, np.eye(4), np.eye(4))
-    t = np.r_[np.arange(0, 16) / 15.0, 1.0 + 0.6 + np.arange(0, 16) / 15.0]  # a 0.67 s gap after 1 s
+    t = np.r_[np.arange(0, 16) / 15.0, 1.0 + 0.3 + np.arange(0, 16) / 15.0]  # a 0.3 s gap (over 0.2) after 1 s
     T = _drive(t)
-    T[16:, 0, 3] += 5.0  # the odometry jumped across the gap: the poses after it must not pull the image
+    T[16:, 0, 3] += 5.0  # the odometry jumped across the gap: the poses on its other side must not pull an image
     g.add_image(int(0.95e9), _image(1), K, 80, 60)  # 0.05 s before the gap, its window reaching across it
+    g.add_image(int(1.35e9), _image(2), K, 80, 60)  # 0.05 s after it, its window reaching back across it
     for s, pose in zip(t, T):
         g.add_pose(int(round(s * 1e9)), pose)
-    (kf,) = spool.keyframes()
-    np.testing.assert_allclose(kf.camera.T_world_camera[:3, 3], _drive(np.array([0.95]))[0, :3, 3], atol=1e-9)
+    g.finish()
+    before, after = spool.keyframes()
+    np.testing.assert_allclose(before.camera.T_world_camera[:3, 3], _drive(np.array([0.95]))[0, :3, 3], atol=1e-9)
+    np.testing.assert_allclose(after.camera.T_world_camera[:3, 3], _drive(np.array([1.35]))[0, :3, 3] + [5, 0, 0],
+                               atol=1e-9)
 
 
 def test_spool_ignores_half_written_files_and_loads_a_mapping_input(tmp_path):

@@ -172,10 +172,13 @@ def smoothed_pose(poses, stamp_ns: int, T_interp: np.ndarray, half_ns: int, max_
     stamps = np.fromiter((p[0] for p in poses), np.int64, len(poses))
     lo = int(np.searchsorted(stamps, stamp_ns - half_ns, "left"))
     hi = int(np.searchsorted(stamps, stamp_ns + half_ns, "right"))
-    j = int(np.searchsorted(stamps, stamp_ns))  # the first pose at or after the stamp
+    j = int(np.searchsorted(stamps, stamp_ns))  # the first pose at or after the stamp (j - 1, j: no gap, `pose_at`)
     gaps = np.flatnonzero(np.diff(stamps[lo:hi]) > max_gap_ns) + lo  # a gap between i and i + 1
-    lo = max([lo, *(g + 1 for g in gaps if g + 1 <= j - 1)])
-    hi = min([hi, *(g + 1 for g in gaps if g + 1 >= j)])
+    before, after = gaps[gaps < j - 1], gaps[gaps >= j - 1]
+    if before.size:
+        lo = int(before[-1]) + 1
+    if after.size:
+        hi = int(after[0]) + 1
     if hi - lo < 4:
         return T_interp
     Ts = np.stack([poses[i][1] for i in range(lo, hi)])
