@@ -207,8 +207,9 @@ def test_sky_votes():
     cam = forward_camera()
     sky = np.zeros((48, 64), bool)
     sky[:20] = True
-    seen, in_sky = sky_votes(np.array([[10.0, 0, 5.0], [10.0, 0, 0.0], [-5.0, 0, 1.0]]), cam, sky)
-    assert seen.tolist() == [True, True, False] and in_sky.tolist() == [True, False, False]
+    uv, z = cam.project(np.array([[10.0, 0, 5.0], [10.0, 0, 0.0], [-5.0, 0, 1.0], [10.0, 0, 60.0]]))
+    seen, in_sky = sky_votes(uv, z, sky)
+    assert seen.tolist() == [True, True, False, False] and in_sky.tolist() == [True, False, False, False]
 
 
 def _context(points, cam):

@@ -6,17 +6,18 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from super4dr_core.mapping.render import Camera
-
 __all__ = ["neighbourhood_prune_mask", "sky_votes"]
 
 
-def sky_votes(means: np.ndarray, camera: Camera, sky_2d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. 30 for one view: (seen, in_sky) per gaussian, from its centre's pixel in the 2D sky mask."""
-    uv, _, seen = camera.in_view(means, near=0.05)
-    u, v = np.floor(uv[:, 0]).astype(np.int64), np.floor(uv[:, 1]).astype(np.int64)
-    sky = np.zeros(len(means), bool)
-    sky[seen] = sky_2d[v[seen], u[seen]]
+def sky_votes(uv: np.ndarray, depths: np.ndarray, sky_2d: np.ndarray, near: float = 0.05
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 30 for one view: (seen, in_sky) per gaussian, from its centre's pixel `uv` (N, 2) and camera depth (N,)
+    in the view (the render's projection) against the 2D sky mask (H, W)."""
+    h, w = sky_2d.shape
+    u, v = np.floor(uv[:, 0]), np.floor(uv[:, 1])
+    seen = (depths > near) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    sky = np.zeros(len(uv), bool)
+    sky[seen] = sky_2d[v[seen].astype(np.int64), u[seen].astype(np.int64)]
     return seen, sky
 
 

@@ -182,16 +182,16 @@ class RadarGrowth(Vanilla3DGS):
         return voted | (state["sky_fixed"] > 0) if "sky_fixed" in state else voted
 
     def step_post_backward(self, gaussians, optimizers, state, step, out, ctx) -> dict[str, int]:
+        if self.sky_decoupling and ctx.sky is not None:  # the rendered gaussians, where the render put them
+            from super4dr_core.mapping.separation import sky_votes  # deferred: torch
+
+            seen, sky = sky_votes(out.means2d.detach().numpy(), out.projected.depths.detach().numpy(), ctx.sky)
+            state["sky_seen"] += torch.from_numpy(seen.astype(np.float32))
+            state["sky_hits"] += torch.from_numpy(sky.astype(np.float32))
         report = super().step_post_backward(gaussians, optimizers, state, step, out, ctx)
         if (self.sky_decoupling and self.sky_completion and ctx.sky is not None
                 and ctx.index not in state["sky_done"] and step <= self.ground_stop_iter):
             report["sky"] = self._complete_sky(gaussians, optimizers, state, ctx)
-        if self.sky_decoupling and ctx.sky is not None:
-            from super4dr_core.mapping.separation import sky_votes  # deferred: torch
-
-            seen, sky = sky_votes(gaussians.means.detach().numpy(), ctx.keyframe.camera, ctx.sky)
-            state["sky_seen"] += torch.from_numpy(seen.astype(np.float32))
-            state["sky_hits"] += torch.from_numpy(sky.astype(np.float32))
         if (self.ground_completion and ctx.depth is not None and step <= self.ground_stop_iter
                 and step % self.ground_every == 0 and ctx.index not in state["ground_done"]):
             report["ground"] = self._complete_ground(gaussians, optimizers, state, ctx)
