@@ -95,6 +95,26 @@ def test_coarse_to_fine_renders_the_first_iterations_coarser(small_input, monkey
     assert res.evaluations[-1]["test_psnr_db"] > full.evaluations[-1]["test_psnr_db"] - 1.0
 
 
+def test_multiview_neighbours_can_stay_at_the_coarse_width(small_input, monkeypatch):
+    """`loss.multiview_coarse`: after the coarse stage the training view renders at the render width and its
+    multi-view neighbour at the coarse width; off, both at the render width."""
+    from super4dr_core.mapping.gaussians import Gaussians
+
+    widths: list[int] = []
+    render = Gaussians.render
+    monkeypatch.setattr(Gaussians, "render", lambda self, camera, **kw: widths.append(camera.width)
+                        or render(self, camera, **kw))
+    off = {k: False for k in ("ground_completion", "nb_pruning", "ga_densification", "sky_decoupling",
+                              "depth_normal_loss")}
+    base = {"iterations": 8, "width": 160, "holdout_every": 0, "modules": off,
+            "coarse_to_fine": {"width": 80, "fraction": 0.5}}
+    for coarse, neighbour in ((True, 80), (False, 160)):
+        widths.clear()
+        MapOptimizer(from_dict(MapOptimizerConfig, {**base, "loss": {"multiview_coarse": coarse}})
+                     ).run(small_input.points, small_input.keyframes)
+        assert widths == [80] * 8 + [160, neighbour] * 4
+
+
 def test_cancel_returns_what_it_has(small_input):
     calls = []
     cfg = from_dict(MapOptimizerConfig, {"iterations": 500, "strategy": "vanilla"})

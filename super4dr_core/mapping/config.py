@@ -56,6 +56,7 @@ class LossConfig:
     multiview_lambda: float = 3.0  # lambda_mvc of Eq. 33
     multiview_step: int = 1  # L: neighbours at -2L, -L, L, 2L keyframes
     multiview_views: int = 1  # neighbours rendered per iteration (4: Eq. 33 exactly; fewer: a random subset)
+    multiview_coarse: bool = True  # the neighbours at the coarse-to-fine schedule's coarse width throughout
     depth_weight: float = bounded(0.05, 0.0)  # weight of the depth term
     normal_weight: float = bounded(0.05, 0.0)  # weight of the normal term
 
@@ -84,7 +85,7 @@ class PoseRefineConfig:
     start_iter: int = bounded(100, 0)  # frozen before: the gaussians settle on the input poses first
     lr_rotation: float = bounded(1e-3, 0.0)  # Adam learning rate of the rotation vector (rad)
     lr_translation: float = bounded(1e-3, 0.0)  # Adam learning rate of the translation (x scene scale)
-    final_lr_fraction: float = bounded(1.0, 0.0, 1.0)  # the rates decay to this fraction of theirs by the end (1: constant)
+    final_lr_fraction: float = bounded(1.0, 0.0, 1.0)  # the rates decay to this fraction by the end (1: constant)
     reg_weight: float = bounded(1e-2, 0.0)  # L2 pull toward the input pose (rad^2 and scene-scale^2 units)
 
 

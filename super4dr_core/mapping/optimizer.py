@@ -248,7 +248,9 @@ class MapOptimizer:
         run.strategy.step_pre_backward(out)
         loss.backward()
         if m.multiview:
-            loss_mv = self._multiview(gs, kfs, targets, run.train, slot, run.rng, sh_deg, run.background,
+            mv_kfs, mv_targets = ((run.coarse_kfs, run.coarse_targets) if c.loss.multiview_coarse and run.coarse_until
+                                  else (kfs, targets))
+            loss_mv = self._multiview(gs, mv_kfs, mv_targets, run.train, slot, run.rng, sh_deg, run.background,
                                       run.poses if refine else None)
             loss = loss + loss_mv.detach() if loss_mv is not None else loss
         if refine:  # the strategy's geometry (ground completion, sky votes) sees the view where it is rendered
