@@ -53,6 +53,8 @@ NODE_READY_TIMEOUT_S = 300.0  # generous: a node's first start without `make set
 MAP_INPUT_REMAP = "radar/points:=radar/static_points"
 # the links from odom_node to map_optimizer_node, each end as its node reports it on /diagnostics: /odom (odom_node's
 # publisher with the map optimizer and a probe; the map optimizer's subscription) and the static points
+# the map optimizer's gathering counters, from its ~/status, into metrics.json
+GATHER_KEYS = ("keyframes_gathered", "scans_gathered", "poses_received", "dropped")
 NODE_LINKS = {"odom_subscribers": 2, "odom_publishers": 1, "static_points_subscribers": 1, "radar_publishers": 1}
 
 
@@ -283,6 +285,9 @@ def _report(demo: _Demo, t0: float) -> None:
     pose_error = _keyframe_pose_error(maps.job_dir, demo.bag, demo.gt, T_odom_world)
     if pose_error:
         metrics["keyframe_pose_error"] = pose_error
+    gathering = {k: int(v) for k, v in demo.last_status.items() if k in GATHER_KEYS and v.isdigit()}
+    if gathering:
+        metrics["map_gathering"] = gathering
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
     demo.timings["evaluation against the references"] = time.monotonic() - t
     demo.timings["total (before the report's figures)"] = time.monotonic() - t0
@@ -298,6 +303,10 @@ def _report(demo: _Demo, t0: float) -> None:
         aligned = (f", {jm['test_psnr_aligned_db']:.2f} dB with their poses aligned to their images"
                    if "test_psnr_aligned_db" in jm else "")
         print(f"demo: held-out views: PSNR {jm['test_psnr_db']:.2f} dB at their odometry poses{aligned}")
+    if gathering:
+        print(f"demo: map_optimizer_node gathered {gathering.get('keyframes_gathered')} keyframes and "
+              f"{gathering.get('scans_gathered')} scans on {gathering.get('poses_received')} odometry poses (of "
+              f"{len(demo.odoms)} sent); {gathering.get('dropped')} images / scans dropped without a pose")
     for name, e in pose_error.items():
         print(f"demo: keyframe poses ({name}) against the ground truth: {e['translation_rmse_m']:.3f} m, "
               f"{e['rotation_mean_deg']:.2f} deg; between keyframes {e['relative_translation_rmse_m']:.3f} m, "

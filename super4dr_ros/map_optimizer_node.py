@@ -6,9 +6,10 @@ Subscribes `radar/points` (PointCloud2), `odom` (Odometry, T_odom_base), `camera
 `~/optimize` starts a job in a worker thread and answers at once with the job id and output folder;
 `~/cancel` stops the running job (what it has is exported). Topics: `~/status` (diagnostic_msgs/DiagnosticArray,
 one status with key-values state, iteration, iterations, loss, psnr_db, gaussians, its_per_s, eta_s, keyframes,
-output_dir, odom_publishers (matched with `odom`), ...) every `status_period_s`, the same status on `/diagnostics`
-(level WARN / ERROR with the reason: no input, disk low, job failed); `~/optimized_map` (PointCloud2 x y z rgb in
-the odom frame, transient-local) when a job completes.
+output_dir, odom_publishers (matched with `odom`), poses_received, dropped, ...) every `status_period_s`, the
+same status on `/diagnostics` (level WARN / ERROR with the reason: no input, disk low, job failed); images and
+scans dropped for want of an odometry pose are logged as a warning, once a period at most; `~/optimized_map`
+(PointCloud2 x y z rgb in the odom frame, transient-local) when a job completes.
 """
 
 from __future__ import annotations
@@ -68,6 +69,7 @@ class MapOptimizerNode(Node):
         self.intrinsics = None
         self.job: MapJob | None = None
         self._published_job: str | None = None
+        self._dropped_logged = 0  # the gatherer's dropped count the last warning covered
         self._jobs_started = self._existing_jobs()
         in_qos = input_qos(c.input.qos)
         self.radar_sub = self.create_subscription(PointCloud2, "radar/points", self.on_cloud, in_qos)
@@ -181,6 +183,7 @@ class MapOptimizerNode(Node):
 
     def on_timer(self) -> None:
         self.publish_status()
+        self._warn_dropped()
         job = self.job
         if job is not None and job.finished and self._published_job != job.job_id:
             self._published_job = job.job_id
@@ -192,9 +195,21 @@ class MapOptimizerNode(Node):
             log = self.get_logger().info if st.state != "failed" else self.get_logger().error
             log(f"job {job.job_id} {st.state}: {st.message}")
 
+    def _warn_dropped(self) -> None:
+        """Once a timer period at most: the images and scans the gatherer dropped since the last warning."""
+        dropped = self.gatherer.stats.dropped
+        if dropped > self._dropped_logged:
+            self.get_logger().warning(
+                f"{dropped - self._dropped_logged} images / scans dropped ({dropped} in all): no odometry pose for "
+                f"them (before the first pose on 'odom', in a gap over keyframes.max_pose_gap_s "
+                f"{self.config.keyframes.max_pose_gap_s} s, or the odometry stalled); {self.gatherer.stats.poses} "
+                "poses received")
+            self._dropped_logged = dropped
+
     def publish_status(self) -> None:
         g = self.gatherer.stats
-        values = {"keyframes_gathered": g.keyframes, "scans_gathered": g.scans, "dropped": g.dropped,
+        values = {"keyframes_gathered": g.keyframes, "scans_gathered": g.scans, "poses_received": g.poses,
+                  "dropped": g.dropped,
                   "spool_bytes": self.spool.bytes, "spool_dropped_scans": self.spool.dropped_scans,
                   "spool_dropped_keyframes": self.spool.dropped_keyframes,
                   "odom_publishers": self.odom_sub.get_publisher_count(),

@@ -50,6 +50,9 @@ def test_demo_simulates_replays_and_reports(tmp_path):
     config = recording_config(recording, planar=True)
     offline = load_recording(recording, config=config, keyframes=GatherConfig()).keyframes
     assert len(online) > 5 and [k.stamp_ns for k in offline] == [k.stamp_ns for k in online]
+    # every odometry pose reached the map optimizer too, and nothing waited in vain for one
+    assert metrics["map_gathering"] == {"keyframes_gathered": len(online), "scans_gathered": 120,
+                                        "poses_received": 120, "dropped": 0}
     for a, b in zip(offline, online, strict=True):
         np.testing.assert_allclose(a.camera.T_world_camera, b.camera.T_world_camera, atol=1e-6)
 

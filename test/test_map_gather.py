@@ -78,7 +78,7 @@ def test_keyframe_spacing_gaps_and_resume(tmp_path):
     assert [round(float(m["T_world_camera"][0][3]), 2) for m in spool.keyframe_meta()] == [0.0, 1.0, 2.0]
     g.add_pose(2_000_000_000, _pose(2.6, yaw_deg=15.0))  # a 1 s gap in the odometry
     g.add_image(1_500_000_000, _image(99), K, 80, 60)
-    assert g.stats.dropped == 1 and len(spool) == 3
+    assert g.stats.dropped == 1 and len(spool) == 3 and g.stats.poses == 12
 
     # a restarted node resumes: numbering continues, spacing counts from the last spooled keyframe
     spool2 = KeyframeSpool(tmp_path / "spool")

@@ -32,7 +32,8 @@ class GatherStats:
     keyframes: int = 0
     scans: int = 0
     images_seen: int = 0
-    dropped: int = 0
+    poses: int = 0  # odometry poses received
+    dropped: int = 0  # images and scans without a pose (before the first, in a gap, past a stall)
 
 
 class KeyframeGatherer:
@@ -84,6 +85,7 @@ class KeyframeGatherer:
         if self._poses and stamp_ns < self._poses[-1][0]:  # time went backwards (a looped bag): start over
             self._poses.clear()
         self._poses.append((int(stamp_ns), np.asarray(T_odom_base, np.float64)))
+        self.stats.poses += 1
         horizon = stamp_ns - int(self.config.buffer_s * 1e9)
         while len(self._poses) > 2 and self._poses[1][0] < horizon:
             self._poses.popleft()
