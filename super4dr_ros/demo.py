@@ -51,10 +51,10 @@ ODOMETRY_MODE = {True: "planar", False: "6-DoF"}
 NODE_READY_TIMEOUT_S = 300.0  # generous: a node's first start without `make setup` compiles its kernels
 # map_optimizer_node gathers odom_node's static points, not the raw scans (as the launch file's MAP_INPUT)
 MAP_INPUT_REMAP = "radar/points:=radar/static_points"
-# the links from odom_node to map_optimizer_node, each end as its node reports it on /diagnostics: /odom (odom_node's
-# publisher with the map optimizer and a probe; the map optimizer's subscription) and the static points
 # the map optimizer's gathering counters, from its ~/status, into metrics.json
 GATHER_KEYS = ("keyframes_gathered", "scans_gathered", "poses_received", "dropped")
+# the links from odom_node to map_optimizer_node, each end as its node reports it on /diagnostics: /odom (odom_node's
+# publisher with the map optimizer and a probe; the map optimizer's subscription) and the static points
 NODE_LINKS = {"odom_subscribers": 2, "odom_publishers": 1, "static_points_subscribers": 1, "radar_publishers": 1}
 
 
