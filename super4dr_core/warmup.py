@@ -41,6 +41,26 @@ def _odometry() -> None:
     _kernels.doppler_fit(cols, cols[0].copy(), pts[:9].reshape(3, 3, 3), pts[:3], 0.5, 1)
     for dtype in (np.float32, np.float64):  # the point budget's voxels, on scans of either precision
         _kernels.voxel_first(pts.astype(dtype), dtype(0.5))
+    _odometry_pipeline(rng)
+
+
+def _odometry_pipeline(rng: np.random.Generator, scans: int = 8) -> None:
+    """The geometric odometry's own path over a few scans of a random static scene: the signatures that only its
+    state makes compile here too (the local map's window is a read-only float64 view, a type of its own to numba,
+    first handed to the grid kernels at the fifth scan: compiled there, it stalled a cold node by seconds)."""
+    # deferred: the pipeline, only when the odometry set is warmed up
+    from super4dr_core.pipeline import OdometryPipeline
+    from super4dr_core.types import RadarScan
+
+    world = rng.uniform((-10.0, -15.0, -1.0), (60.0, 15.0, 3.0), (3000, 3))
+    pipeline = OdometryPipeline()
+    velocity = np.array([5.0, 0.0, 0.0])  # m/s along x, one scan each 0.1 s
+    for k in range(scans):
+        xyz = world - velocity * 0.1 * k
+        xyz = xyz[(xyz[:, 0] > 0.5) & (np.linalg.norm(xyz, axis=1) < 50.0)]
+        rrv = -(xyz @ velocity) / np.linalg.norm(xyz, axis=1)  # static points seen from the moving radar
+        pipeline.process(RadarScan(stamp_ns=(k + 1) * 100_000_000, frame_id="radar", xyz=xyz, rrv=rrv,
+                                   rcs=np.full(len(xyz), 10.0)))
 
 
 def _render() -> None:

@@ -7,9 +7,12 @@ A fresh install is simulated by an empty NUMBA_CACHE_DIR: numba then finds no co
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
+import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -35,6 +38,53 @@ def test_warm_up_compiles_once_into_the_cache(tmp_path):
     assert second.returncode == 0, second.stderr
     assert "compiling" not in second.stdout and "odometry" in second.stdout  # both loaded from the cache
     assert "simulator" in second.stdout
+
+
+# in a fresh interpreter of the source tree (a dispatcher keeps every signature any earlier test compiled there):
+# warm the odometry set up,
+# then run the odometry pipeline over a recording's scans, and print the signatures that were compiled only then
+_SIGNATURES_AFTER_WARM_UP = """
+import importlib, json, sys
+from numba.core.registry import CPUDispatcher
+from super4dr_core.warmup import KERNEL_SETS, warm_up
+from super4dr_core.config import from_dict
+from super4dr_core.io.bags import BagReader
+from super4dr_core.pipeline import OdometryPipeline, PipelineConfig
+
+def signatures():
+    return {f"{m}.{k}": {str(s) for s in v.signatures} for m in KERNEL_SETS["odometry"][0]
+            for k, v in vars(importlib.import_module(m)).items() if isinstance(v, CPUDispatcher)}
+
+warm_up(["odometry"])
+before = signatures()
+bag, topic, overrides = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
+pipeline = OdometryPipeline(from_dict(PipelineConfig, overrides))
+with BagReader(bag) as reader:
+    for n, scan in enumerate(reader.radar_scans(topic)):
+        pipeline.process(scan)
+        if n == 60:
+            break
+print(json.dumps({k: sorted(v - before.get(k, set())) for k, v in signatures().items() if v - before.get(k, set())}))
+"""
+
+
+def _signatures_compiled_after_warm_up(bag: Path, topic: str, overrides: dict) -> dict:
+    done = subprocess.run([sys.executable, "-c", _SIGNATURES_AFTER_WARM_UP, str(bag), topic, json.dumps(overrides)],
+                          capture_output=True, text=True, timeout=600, cwd=Path(__file__).parents[1])
+    assert done.returncode == 0, done.stderr[-3000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.parametrize("overrides", [{}, {"registration": {"planar": True}}], ids=["geometric", "planar"])
+def test_warm_up_compiles_every_kernel_signature_the_odometry_uses(street_recording, overrides):
+    """A kernel signature that only the pipeline's state makes (the local map's read-only window at the fifth scan)
+    and that the warm-up missed would compile in the middle of a cold node's run: seconds with no /odom."""
+    assert _signatures_compiled_after_warm_up(street_recording(6.0, 3), "/radar/points", overrides) == {}
+
+
+def test_warm_up_covers_the_learned_odometry_on_real_scans(vod_bag):
+    model = Path(__file__).parents[1] / "super4dr_core" / "odometry" / "models" / "vod_xyz.pt"
+    assert _signatures_compiled_after_warm_up(vod_bag, "/radar/points", {"model": {"path": str(model)}}) == {}
 
 
 def test_odom_node_advertises_before_it_compiles_and_says_so(tmp_path, ros_probe):
