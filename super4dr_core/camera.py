@@ -7,7 +7,15 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-__all__ = ["Camera"]
+__all__ = ["Camera", "in_image"]
+
+
+def in_image(uv: np.ndarray, depths: np.ndarray, width: int, height: int, near: float = 0.1,
+             far: float = np.inf) -> np.ndarray:
+    """Mask of projections (pixels `uv` (N, 2), camera depths (N,)) with near < depth < far whose pixel lies
+    inside a width x height image."""
+    return ((depths > near) & (depths < far) & (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0)
+            & (uv[:, 1] < height))
 
 
 @dataclass(frozen=True)
@@ -59,9 +67,7 @@ class Camera:
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """`project` plus the mask of points with near < depth < far whose pixel lies inside the image."""
         uv, z = self.project(points)
-        mask = ((z > near) & (z < far) & (uv[:, 0] >= 0) & (uv[:, 0] < self.width) & (uv[:, 1] >= 0)
-                & (uv[:, 1] < self.height))
-        return uv, z, mask
+        return uv, z, in_image(uv, z, self.width, self.height, near, far)
 
     def rays(self) -> tuple[np.ndarray, np.ndarray]:
         """Per-pixel ray directions (H, W, 3) in the world frame (unit z in the camera) and the origin (3,)."""

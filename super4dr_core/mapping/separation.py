@@ -6,6 +6,8 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
+from super4dr_core.camera import in_image
+
 __all__ = ["neighbourhood_prune_mask", "sky_votes"]
 
 
@@ -14,10 +16,9 @@ def sky_votes(uv: np.ndarray, depths: np.ndarray, sky_2d: np.ndarray, near: floa
     """Eq. 30 for one view: (seen, in_sky) per gaussian, from its centre's pixel `uv` (N, 2) and camera depth (N,)
     in the view (the render's projection) against the 2D sky mask (H, W)."""
     h, w = sky_2d.shape
-    u, v = np.floor(uv[:, 0]), np.floor(uv[:, 1])
-    seen = (depths > near) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    seen = in_image(uv, depths, w, h, near)
     sky = np.zeros(len(uv), bool)
-    sky[seen] = sky_2d[v[seen].astype(np.int64), u[seen].astype(np.int64)]
+    sky[seen] = sky_2d[np.floor(uv[seen, 1]).astype(np.int64), np.floor(uv[seen, 0]).astype(np.int64)]
     return seen, sky
 
 
