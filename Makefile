@@ -39,7 +39,7 @@ bench: setup
 		&& $(PY) bench/bench_mapping.py --speed --quality \
 		&& $(PY) bench/bench_soak.py && $(PY) bench/bench_soak.py --mode learned
 
-bench-soak: setup  # 10 minutes of 15 Hz x 5,000-point scans + 10 Hz images into both nodes, geometric then learned (22 min)
+bench-soak: setup  # 10 minutes of 15 Hz x 5,000-point scans + 10 Hz images into both nodes, geometric then learned (28 min: the recording is simulated once)
 	$(ROSENV) && $(PY) bench/bench_soak.py && $(PY) bench/bench_soak.py --mode learned
 
 bench-ablation: setup  # the loss ablation over three seeds (trains 21 networks, one epoch each: about 110 min)

@@ -5,7 +5,8 @@
 
 The scans and images come from a simulated street long enough that the drive never passes the same place twice
 (about 7.5 m/s: 4.5 km in 10 minutes), so both the odometry's maps and the spool must evict. They are simulated
-before the nodes start, on every core, into a recording on disk (removed after the run), and published from it on
+before the nodes start, on every core, into a recording on disk (kept beside the results, for the next soak of the
+same simulation: the other mode), and published from it on
 the schedule of the sensors (reliable QoS, as a lossless recording would be); `--live` simulates them while they are
 published instead (the simulator then takes about half a core beside the nodes). Reported: scans
 sent and answered, latency publish -> /odom (p50 / p99 / max), each node's RSS (at 1 minute, at the end, the
@@ -17,6 +18,7 @@ minute 1 to minute 10. A 60-second run is part of `make test` (test/test_soak.py
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import multiprocessing
 import os
@@ -128,6 +130,29 @@ def render_ahead(directory: Path, args: argparse.Namespace, counts: tuple[int, i
             bar.update(n)
 
 
+def cached_render(args: argparse.Namespace, sim, counts: tuple[int, int]) -> Path:
+    """`render_ahead`'s recording of these messages beside the results (`args.out`'s folder), reused by a later
+    soak of the same simulation (`make bench-soak`'s second mode: 6 minutes less), keyed as
+    `sim.record.cached_recording` keys its recordings; written under a temporary name and renamed, and the recordings
+    of other simulations there are removed (each is about 1.3 GB at the defaults)."""
+    from super4dr_core import __version__
+    from super4dr_core.config import to_dict
+    from super4dr_core.sim.record import SIM_VERSION
+
+    key = json.dumps({"v": __version__, "sim": SIM_VERSION, "config": to_dict(sim.config), "counts": list(counts)},
+                     sort_keys=True)
+    path = args.out.parent / f"soak_recording_{hashlib.sha1(key.encode()).hexdigest()[:10]}"
+    if path.is_dir():
+        print(f"reusing the simulated recording {path}")
+        return path
+    for old in args.out.parent.glob("soak_recording_*"):
+        shutil.rmtree(old, ignore_errors=True)
+    tmp = path.with_name(path.name + ".partial")
+    render_ahead(tmp, args, counts)
+    tmp.rename(path)
+    return path
+
+
 class Recording:
     """The messages `render_ahead` wrote, read back one file at a time (in the schedule's order)."""
 
@@ -188,8 +213,7 @@ def soak(args: argparse.Namespace) -> dict:
     n_images = sum(kind for _, kind, _ in events)
     recording = None
     if not args.live:  # before the nodes start: the simulator does not compete with them
-        render_ahead(work / "recording", args, (n_scans, n_images))
-        recording = Recording(work / "recording")
+        recording = Recording(cached_render(args, sim, (n_scans, n_images)))
     odom = start(odom_cmd, work / "odom_node.log")
     mapper = start(map_cmd, work / "map_optimizer_node.log")
     probe = RosProbe("super4dr_soak_bench")
@@ -286,7 +310,6 @@ def soak(args: argparse.Namespace) -> dict:
     finally:
         if producer is not None:
             producer.kill()
-        shutil.rmtree(work / "recording", ignore_errors=True)
         probe.close()
         stop(odom)
         stop(mapper)
