@@ -216,6 +216,12 @@ def spin_node(make: Callable[[], Any], name: str, args: list[str] | None = None,
         raise SystemExit(2) from None
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:  # rclpy's RCLError
+        # Ctrl-C's handler shuts the context down from its own thread; when that lands while the executor builds its
+        # wait set, rclpy raises "failed to initialize wait set: the given context is not valid" (ros2/rclpy#398):
+        # a normal stop. Anything else, or with the context still up, is a real error
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             getattr(node, "on_shutdown", lambda: None)()  # e.g. stop a running job

@@ -1,6 +1,11 @@
-"""Node helpers without a running graph: the strided history behind the published path, the heap trimmer."""
+"""Node helpers without a running graph: the strided history behind the published path, the heap trimmer, the
+stop of spin_node."""
 
 from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
 
 from super4dr_ros.node_common import StridedHistory, resident_mb
 
@@ -73,3 +78,41 @@ def test_heap_trimmer_trims_only_when_the_resident_set_has_grown():
     every = HeapTrimmer(period_s=1.0, min_growth_mb=0.0, rss_mb=lambda: 500.0)
     every.period_s = 0.0
     assert every.maybe_trim() and every.maybe_trim() and every.calls == 2  # 0: every period
+
+
+# a node whose spin meets the shutdown race of Ctrl-C: the context is shut down (as rclpy's signal handler does from
+# its own thread) and the executor then builds its wait set on it, which raises rclpy's RCLError
+_SHUTDOWN_RACE = """
+import sys
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from super4dr_ros.node_common import spin_node
+
+class Probe(Node):
+    def __init__(self):
+        super().__init__("super4dr_shutdown_race")
+
+    def on_shutdown(self):
+        print("on_shutdown ran")
+
+def racing_spin(node):
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    node.context.shutdown()
+    executor.spin_once(timeout_sec=0.1)
+
+rclpy.spin = racing_spin
+spin_node(Probe, "super4dr_shutdown_race", [])
+print("returned")
+"""
+
+
+def test_a_stop_that_races_the_executor_ends_cleanly():
+    """The map optimizer node once exited with a traceback (exit code 1) on a test's SIGINT: the signal handler had
+    shut the context down while the executor built its wait set. spin_node takes that as the stop it is."""
+    # (this process's environment: the conftest's loopback-only DDS settings)
+    done = subprocess.run([sys.executable, "-c", _SHUTDOWN_RACE], capture_output=True, text=True, timeout=60,
+                          cwd=Path(__file__).parents[1])
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "on_shutdown ran" in done.stdout and "returned" in done.stdout
