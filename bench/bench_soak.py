@@ -18,7 +18,6 @@ minute 1 to minute 10. A 60-second run is part of `make test` (test/test_soak.py
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import multiprocessing
 import os
@@ -133,15 +132,11 @@ def render_ahead(directory: Path, args: argparse.Namespace, counts: tuple[int, i
 def cached_render(args: argparse.Namespace, sim, counts: tuple[int, int]) -> Path:
     """`render_ahead`'s recording of these messages beside the results (`args.out`'s folder), reused by a later
     soak of the same simulation (`make bench-soak`'s second mode: 6 minutes less), keyed as
-    `sim.record.cached_recording` keys its recordings; written under a temporary name and renamed, and the recordings
-    of other simulations there are removed (each is about 1.3 GB at the defaults)."""
-    from super4dr_core import __version__
-    from super4dr_core.config import to_dict
-    from super4dr_core.sim.record import SIM_VERSION
+    `sim.record.cached_recording` keys its recordings (`simulation_digest`); written under a temporary name and
+    renamed, and the recordings of other simulations there are removed (each is about 1.3 GB at the defaults)."""
+    from super4dr_core.sim.record import simulation_digest
 
-    key = json.dumps({"v": __version__, "sim": SIM_VERSION, "config": to_dict(sim.config), "counts": list(counts)},
-                     sort_keys=True)
-    path = args.out.parent / f"soak_recording_{hashlib.sha1(key.encode()).hexdigest()[:10]}"
+    path = args.out.parent / f"soak_recording_{simulation_digest(sim.config, counts=list(counts))}"
     if path.is_dir():
         print(f"reusing the simulated recording {path}")
         return path

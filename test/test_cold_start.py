@@ -41,8 +41,8 @@ def test_warm_up_compiles_once_into_the_cache(tmp_path):
 
 
 # in a fresh interpreter of the source tree (a dispatcher keeps every signature any earlier test compiled there):
-# warm the odometry set up,
-# then run the odometry pipeline over a recording's scans, and print the signatures that were compiled only then
+# warm the odometry set up, then run the odometry pipeline over a recording's scans, and print the signatures that
+# were compiled only then
 _SIGNATURES_AFTER_WARM_UP = """
 import importlib, json, sys
 from numba.core.registry import CPUDispatcher

@@ -83,7 +83,6 @@ def test_heap_trimmer_trims_only_when_the_resident_set_has_grown():
 # a node whose spin meets the shutdown race of Ctrl-C: the context is shut down (as rclpy's signal handler does from
 # its own thread) and the executor then builds its wait set on it, which raises rclpy's RCLError
 _SHUTDOWN_RACE = """
-import sys
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node

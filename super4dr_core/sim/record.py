@@ -42,7 +42,7 @@ from super4dr_core.io.trajectory_files import write_tum
 from super4dr_core.sim.config import SimConfig
 from super4dr_core.sim.simulator import Simulator
 
-__all__ = ["RADAR_TOPIC", "Recording", "cached_recording", "extrinsics_params", "record"]
+__all__ = ["RADAR_TOPIC", "Recording", "cached_recording", "extrinsics_params", "record", "simulation_digest"]
 
 RADAR_TOPIC = "/radar/points"
 IMAGE_TOPIC = "/camera/image_raw"
@@ -115,15 +115,20 @@ def record(config: SimConfig, out: str | Path, *, progress: bool = False) -> Rec
                      time.perf_counter() - start)
 
 
+def simulation_digest(config: SimConfig, **extra) -> str:
+    """A short hash of `config`, the package and simulator versions and `extra` (JSON values): the key of a cached
+    simulation, which changes whenever what it would simulate does."""
+    key = json.dumps({"v": __version__, "sim": SIM_VERSION, "config": to_dict(config), **extra}, sort_keys=True)
+    return hashlib.sha1(key.encode()).hexdigest()[:10]
+
+
 def cached_recording(cache_dir: str | Path, config: SimConfig, *, progress: bool = False) -> tuple[Path, bool]:
     """The recording of `config` under cache_dir, generated on first use: (path, True when it was reused).
 
     Keyed by scene, seed and a hash of the config and versions; written to a temporary folder and renamed, so an
     interrupted run never leaves a half recording behind.
     """
-    key = json.dumps({"v": __version__, "sim": SIM_VERSION, "config": to_dict(config)}, sort_keys=True)
-    digest = hashlib.sha1(key.encode()).hexdigest()[:10]
-    path = Path(cache_dir) / f"sim_{config.scene}_seed{config.seed}_{digest}"
+    path = Path(cache_dir) / f"sim_{config.scene}_seed{config.seed}_{simulation_digest(config)}"
     if (path / "simulation.yaml").exists():
         return path, True
     tmp = path.with_name(path.name + ".partial")
