@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from scipy.spatial import cKDTree
 
 from super4dr_core.mapping import ops
 from super4dr_core.mapping.gaussians import Keyframe, colors_from_keyframes, init_gaussians, neighbour_scales
@@ -141,6 +142,51 @@ def test_resplit_and_interpolation():
     assert np.all(s <= 0.6) and np.allclose(c.sum(1) > 0, True) and np.all((c >= 0) & (c <= 1))
     far = np.array([[0.0, 0, 0], [10.0, 0, 0], [20.0, 0, 0]])
     assert len(interpolate(far, np.zeros((3, 3)), d_max=0.6)[0]) == 0  # nothing within d_max
+
+
+def _ransac_plane_loop(points, threshold, iterations, rng):
+    """growth._ransac_plane's hypotheses one at a time (its obvious version: the reference)."""
+    best, best_count = None, 0
+    for _ in range(iterations):
+        a, b, c = points[rng.choice(len(points), 3, replace=False)]
+        n = np.cross(b - a, c - a)
+        if np.linalg.norm(n) < 1e-9:
+            continue
+        n = n / np.linalg.norm(n)
+        count = int((np.abs(points @ n - n @ a) < threshold).sum())
+        if count > best_count:
+            best, best_count = (n, -float(n @ a)), count
+    return best, best_count
+
+
+@pytest.mark.parametrize("ground, wall", [(150, 300), (2000, 3000), (6000, 4500), (3, 0)])
+def test_ransac_plane_scores_every_hypothesis_as_the_loop_does(ground, wall):
+    from super4dr_core.mapping.growth import _ransac_plane
+
+    rng = np.random.default_rng(ground)
+    pts = street_points(rng, ground, wall)
+    got = _ransac_plane(pts, 0.15, 200, np.random.default_rng(1))
+    (n, d), count = _ransac_plane_loop(pts, 0.15, 200, np.random.default_rng(1))
+    # the same hypothesis wins (then both refit it on its inliers the same way)
+    inliers = np.abs(pts @ n + d) < 0.15
+    assert got is not None and inliers.sum() == count
+    centre = pts[inliers].mean(0)
+    normal = np.linalg.svd(pts[inliers] - centre, full_matrices=False)[2][-1]
+    assert np.allclose(got[0].normal, normal / np.linalg.norm(normal), atol=1e-12)
+    assert np.array_equal(got[1], np.abs(pts @ got[0].normal + got[0].d) < 0.15)
+    assert _ransac_plane(np.zeros((20, 3)), 0.15, 50, np.random.default_rng(0)) is None  # no plane through one point
+
+
+def test_neighbourhood_pruning_matches_the_mask_over_every_gaussian():
+    rng = np.random.default_rng(3)
+    means = torch.from_numpy(np.r_[rng.normal(0, 1, (400, 3)), rng.uniform(-40, 40, (100, 3))])
+    scales = torch.from_numpy(rng.uniform(0, 2, 500))
+    radii = torch.from_numpy(rng.uniform(0, 1, 500))
+    d, _ = cKDTree(means.numpy()).query(means.numpy(), k=5)
+    expected = (torch.from_numpy(d[:, 1:].mean(1)) > 1.0) & ((scales > 1.5) | (radii > 0.9))
+    got = neighbourhood_prune_mask(means, scales, radii, k=4, tau_d=1.0, tau_s=1.5, tau_r=0.9)
+    assert got.dtype == torch.bool and 0 < int(got.sum()) < int(((scales > 1.5) | (radii > 0.9)).sum())
+    assert torch.equal(got, expected)
 
 
 def test_neighbourhood_pruning_spares_large_gaussians_with_neighbours():

@@ -17,6 +17,9 @@ __all__ = ["Plane", "fit_ground_plane", "ground_completion", "interpolate", "new
            "resplit"]
 
 
+_RANSAC_BLOCK_ELEMENTS = 1 << 14  # RANSAC's inlier count: (points x hypotheses) blocks of about this size
+
+
 @dataclass
 class Plane:
     """n . x + d = 0 with unit n."""
@@ -32,17 +35,27 @@ def _ransac_plane(points: np.ndarray, threshold: float, iterations: int, rng: np
                   ) -> tuple[Plane, np.ndarray] | None:
     if len(points) < 3:
         return None
-    best, best_count = None, 0
-    for _ in range(iterations):
-        a, b, c = points[rng.choice(len(points), 3, replace=False)]
-        n = np.cross(b - a, c - a)
-        norm = np.linalg.norm(n)
-        if norm < 1e-9:
-            continue
-        n /= norm
-        count = int((np.abs(points @ n - n @ a) < threshold).sum())
-        if count > best_count:
-            best, best_count = (n, -float(n @ a)), count
+    # every hypothesis at once (the draws those of one `choice` per hypothesis, as a loop would make them); the
+    # inliers counted block by block, a (points x hypotheses) distance matrix of a cache's size at a time
+    a, b, c = points[np.stack([rng.choice(len(points), 3, replace=False) for _ in range(iterations)])
+                     ].transpose(1, 0, 2)
+    u, v = b - a, c - a
+    n = np.stack([u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1], u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2],
+                  u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]], 1)  # u x v
+    norm = np.linalg.norm(n, axis=1)
+    valid = norm >= 1e-9
+    n = n[valid] / norm[valid, None]
+    offset = np.einsum("hi,hi->h", n, a[valid])
+    counts = np.zeros(len(n), np.int64)
+    block = int(np.clip(_RANSAC_BLOCK_ELEMENTS // len(points), 1, len(n) or 1))
+    for k in range(0, len(n), block):
+        d = points @ n[k:k + block].T
+        d -= offset[k:k + block]
+        counts[k:k + block] = (np.abs(d, out=d) < threshold).sum(0)
+    best = None
+    if len(counts) and counts.max() > 0:
+        k = int(np.argmax(counts))  # the first of the best, as the loop kept it
+        best = (n[k], -float(offset[k]))
     if best is None:
         return None
     n, d = best

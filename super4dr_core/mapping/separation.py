@@ -29,6 +29,9 @@ def neighbourhood_prune_mask(means: torch.Tensor, max_scales: torch.Tensor, radi
     pts = means.detach().cpu().numpy()
     if len(pts) < 2:
         return torch.zeros(len(pts), dtype=torch.bool)
-    d, _ = cKDTree(pts).query(pts, k=min(k + 1, len(pts)))
-    knn = torch.as_tensor(d[:, 1:].mean(1))
-    return (knn > tau_d) & ((max_scales > tau_s) | (radii > tau_r))
+    large = ((max_scales > tau_s) | (radii > tau_r)).numpy()
+    out = torch.zeros(len(pts), dtype=torch.bool)
+    if large.any():  # the neighbours of the large ones only: the others are kept whatever their neighbourhood
+        d, _ = cKDTree(pts).query(pts[large], k=min(k + 1, len(pts)))
+        out[torch.from_numpy(large)] = torch.from_numpy(d[:, 1:].mean(1) > tau_d)
+    return out
