@@ -14,12 +14,13 @@ from __future__ import annotations
 import importlib
 import tempfile
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-__all__ = ["KERNEL_SETS", "kernels_cached", "warm_up"]
+__all__ = ["KERNEL_SETS", "kernel_dispatchers", "kernels_cached", "warm_up"]
 
 
 def _odometry() -> None:
@@ -103,23 +104,29 @@ KERNEL_SETS: dict[str, tuple[tuple[str, ...], Callable[[], None]]] = {
 COMPILE_TIME = {"odometry": "10-40 s", "render": "1-2 min", "simulator": "10-40 s"}
 
 
-def kernels_cached(name: str) -> bool:
-    """Whether every kernel of the set `name` has a compiled entry in numba's cache that matches its source
-    (False when a kernel has never been compiled, or its source changed since)."""
+def kernel_dispatchers(name: str) -> Iterator[tuple[str, Any]]:
+    """("module.name", numba dispatcher) of every kernel of the set `name` (importing its modules)."""
     from numba.core.registry import CPUDispatcher  # deferred: numba, and the kernel modules by name below
 
     for module_name in KERNEL_SETS[name][0]:
-        module = importlib.import_module(module_name)
-        for obj in vars(module).values():
-            if not isinstance(obj, CPUDispatcher) or obj._cache is None:
-                continue
-            if obj.targetoptions.get("inline") == "always":  # inlined into its callers: no cache entry of its own
-                continue
-            try:
-                if not obj._cache._cache_file._load_index():
-                    return False
-            except (OSError, AttributeError):  # a numba without these internals: assume it must compile
+        for attr, obj in vars(importlib.import_module(module_name)).items():
+            if isinstance(obj, CPUDispatcher):
+                yield f"{module_name}.{attr}", obj
+
+
+def kernels_cached(name: str) -> bool:
+    """Whether every kernel of the set `name` has a compiled entry in numba's cache that matches its source
+    (False when a kernel has never been compiled, or its source changed since)."""
+    for _, obj in kernel_dispatchers(name):
+        if obj._cache is None:
+            continue
+        if obj.targetoptions.get("inline") == "always":  # inlined into its callers: no cache entry of its own
+            continue
+        try:
+            if not obj._cache._cache_file._load_index():
                 return False
+        except (OSError, AttributeError):  # a numba without these internals: assume it must compile
+            return False
     return True
 
 

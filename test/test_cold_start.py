@@ -44,16 +44,14 @@ def test_warm_up_compiles_once_into_the_cache(tmp_path):
 # warm the odometry set up, then run the odometry pipeline over a recording's scans, and print the signatures that
 # were compiled only then
 _SIGNATURES_AFTER_WARM_UP = """
-import importlib, json, sys
-from numba.core.registry import CPUDispatcher
-from super4dr_core.warmup import KERNEL_SETS, warm_up
+import json, sys
+from super4dr_core.warmup import kernel_dispatchers, warm_up
 from super4dr_core.config import from_dict
 from super4dr_core.io.bags import BagReader
 from super4dr_core.pipeline import OdometryPipeline, PipelineConfig
 
 def signatures():
-    return {f"{m}.{k}": {str(s) for s in v.signatures} for m in KERNEL_SETS["odometry"][0]
-            for k, v in vars(importlib.import_module(m)).items() if isinstance(v, CPUDispatcher)}
+    return {k: {str(s) for s in v.signatures} for k, v in kernel_dispatchers("odometry")}
 
 warm_up(["odometry"])
 before = signatures()
