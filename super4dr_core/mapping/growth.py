@@ -52,14 +52,10 @@ def _ransac_plane(points: np.ndarray, threshold: float, iterations: int, rng: np
         d = points @ n[k:k + block].T
         d -= offset[k:k + block]
         counts[k:k + block] = (np.abs(d, out=d) < threshold).sum(0)
-    best = None
-    if len(counts) and counts.max() > 0:
-        k = int(np.argmax(counts))  # the first of the best, as the loop kept it
-        best = (n[k], -float(offset[k]))
-    if best is None:
+    if not len(counts) or counts.max() == 0:
         return None
-    n, d = best
-    inl = np.abs(points @ n + d) < threshold
+    k = int(np.argmax(counts))  # the first of the best, as the loop kept it
+    inl = np.abs(points @ n[k] - offset[k]) < threshold
     # least-squares refit on the inliers
     q = points[inl]
     centre = q.mean(0)
