@@ -117,16 +117,23 @@ def test_bad_simulate_arguments_are_one_line_errors(tmp_path):
 
 
 def test_geometric_odometry_tracks_the_demo_drive():
-    """The embedded demo drive (street, seed 0, 30 s): measured t_rel 0.024, r_rel 0.088 deg/m, ATE 0.70 m."""
+    """The embedded demo drive (street, seed 0, 30 s, a stop halfway) as the demo registers it (planar: a car on a
+    level street). Measured over Doppler RANSAC seeds 0-2: t_rel 0.009-0.010, r_rel 0.019-0.024 deg/m, ATE
+    0.22-0.29 m. The 6-DoF default is not stable on this drive: 0.056-0.094 / 0.18-0.29 over the same seeds (its
+    tilt drifts; 0.028-0.059 before the simulator's first scan got its full speed), so it is not what is held here."""
     from super4dr_core.eval.trajectory import evaluate_odometry
     from super4dr_core.pipeline import OdometryPipeline
     sim = Simulator(SimConfig(scene="street", seconds=30.0, seed=0))
-    pipeline = OdometryPipeline(from_dict(PipelineConfig, {"extrinsics": sim.extrinsics()}))
+    pipeline = OdometryPipeline(from_dict(PipelineConfig, {"extrinsics": sim.extrinsics(),
+                                                           "registration": {"planar": True}}))
+    statuses = []
     for k in range(len(sim.radar_times)):
         pipeline.process(sim.radar_scan(k).scan)
+        statuses.append(pipeline.odometry.last_step.status)
     m = evaluate_odometry(sim.ground_truth(sim.radar_times), pipeline.trajectory())
     assert m.path_length_m > 200
-    assert m.t_rel < 0.035 and m.r_rel < 0.13 and m.ate_rmse_m < 1.0
+    assert m.t_rel < 0.015 and m.r_rel < 0.035 and m.ate_rmse_m < 0.5
+    assert set(statuses[1:]) == {"registered"}  # from the first scan on (its Doppler velocity is the true one)
 
 
 def test_simulate_from_a_config_file_with_flags_on_top(tmp_path):

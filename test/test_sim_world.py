@@ -94,6 +94,9 @@ def test_motion_is_smooth_varies_speed_and_stops():
     # the twist in base_link agrees with finite differences of the poses
     v_body, _ = sim.body_twist(10.0)
     assert v_body[0] == pytest.approx(sim.motion.speed(10.0), abs=0.02) and abs(v_body[1]) < 0.05
+    # also at the first instant (a central difference across t = 0 read half the speed there)
+    v_start, _ = sim.body_twist(0.0)
+    assert v_start[0] == pytest.approx(sim.motion.speed(0.0), abs=0.02) and sim.motion.speed(0.0) > 1.0
 
 
 def test_handheld_walks_slowly_with_sway():

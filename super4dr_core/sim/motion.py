@@ -156,10 +156,15 @@ class Motion:
 
     def frame_velocity(self, t: np.ndarray | float, T_base_frame: np.ndarray, h: float = 2e-3
                        ) -> tuple[np.ndarray, np.ndarray]:
-        """World linear velocity of a frame fixed on the platform, and the body angular velocity in that frame."""
+        """World linear velocity of a frame fixed on the platform, and the body angular velocity in that frame.
+
+        Central differences over +-h, one-sided at the ends of the motion (a difference across t = 0 read the
+        clamped start and gave half the speed: the first scan's radial velocities were those of half the speed)."""
         t = np.asarray(t, dtype=np.float64)
-        Tm, Tp = self.poses(t - h) @ T_base_frame, self.poses(t + h) @ T_base_frame
-        v = (Tp[..., :3, 3] - Tm[..., :3, 3]) / (2 * h)
+        lo, hi = np.maximum(t - h, self._t[0]), np.minimum(t + h, self._t[-1])
+        Tm, Tp = self.poses(lo) @ T_base_frame, self.poses(hi) @ T_base_frame
+        span = (hi - lo)[..., None]
+        v = (Tp[..., :3, 3] - Tm[..., :3, 3]) / span
         dR = np.swapaxes(Tm[..., :3, :3], -1, -2) @ Tp[..., :3, :3]
-        w = Rotation.from_matrix(dR.reshape(-1, 3, 3)).as_rotvec().reshape(t.shape + (3,)) / (2 * h)
+        w = Rotation.from_matrix(dR.reshape(-1, 3, 3)).as_rotvec().reshape(t.shape + (3,)) / span
         return v, w

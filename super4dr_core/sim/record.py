@@ -48,7 +48,7 @@ RADAR_TOPIC = "/radar/points"
 IMAGE_TOPIC = "/camera/image_raw"
 INFO_TOPIC = "/camera/camera_info"
 GT_TOPIC = "/ground_truth/odom"
-SIM_VERSION = 1  # bump when the simulator's output changes (invalidates cached recordings)
+SIM_VERSION = 2  # bump when the simulator's output changes (invalidates cached recordings)
 
 
 @dataclass
