@@ -29,7 +29,7 @@ super4dr_odometry:
     doppler:                      # used only when clouds carry radial velocity
       enabled: true
       inlier_threshold_mps: 0.25
-      ransac_iterations: 60
+      ransac_iterations: 300      # hypotheses per scan (drawn at once: 300 cost 0.3 ms more than 60 on 5,000 points)
       min_inliers: 8
       min_inlier_ratio: 0.3
       max_residual_rms_mps: 0.2
@@ -37,6 +37,7 @@ super4dr_odometry:
       max_prior_deviation_m: 0.5
       max_acceleration_mps2: 15.0  # Doppler velocities jumping faster than this are rejected (movers)
       max_rejections: 3
+      rest_speed_mps: 0.05        # slower (radar frame): at rest, the step's rotation guess is none (0: off)
       seed: 0
     model:                        # the learned estimator (super4dr train); empty path: geometric only
       path: ""

@@ -8,7 +8,7 @@ import numpy as np
 
 from conftest import RAFLOW, require
 from super4dr_core.odometry.config import DopplerConfig
-from super4dr_core.odometry.doppler import dynamic_mask, estimate_ego_velocity
+from super4dr_core.odometry.doppler import dynamic_mask, estimate_ego_velocity, minimal_sets
 
 
 def _vod_frames(vod_example):
@@ -117,3 +117,16 @@ def test_doppler_kernel_equals_the_numpy_reference(vod_example):
     xyz = rng.uniform(5, 30, (60, 3))
     xyz[:, 2] = xyz[:, 1]  # directions in one plane through the sensor: a singular 3 x 3 refinement
     assert not _same_estimates(xyz, rng.normal(0.0, 0.05, 60), DopplerConfig(min_inlier_ratio=0.1)).valid
+
+
+def test_minimal_sets_are_distinct_uniform_and_repeatable():
+    """RANSAC's minimal sets, drawn at once: no index twice in a set (also where most draws repeat one: 3 of 3),
+    every ordered set about equally often, the same sets for the same seed."""
+    for n, size in ((3, 3), (4, 2), (5000, 3)):
+        sets = minimal_sets(np.random.default_rng(1), n, size, 4000)
+        assert sets.shape == (4000, size) and sets.min() >= 0 and sets.max() < n
+        assert all(len(set(row)) == size for row in sets.tolist())
+    counts = np.unique(minimal_sets(np.random.default_rng(2), 4, 2, 12000), axis=0, return_counts=True)[1]
+    assert len(counts) == 12 and counts.min() > 0.85 * 1000 and counts.max() < 1.15 * 1000  # 12 ordered pairs
+    assert np.array_equal(minimal_sets(np.random.default_rng(3), 300, 3, 60),
+                          minimal_sets(np.random.default_rng(3), 300, 3, 60))

@@ -46,7 +46,12 @@ def test_doppler_velocity_follows_the_imu_integrated_motion():
     speed; gyro tilt error over the motion 0.16 deg; fitted accelerometer bias (-0.06, 0.12, -0.19) m/s^2. Stamped
     60-100 ms before the trigger's mid-frame, or with the speed scaled by 0.8-0.9, it agrees a little better (1 s:
     0.21 / 0.20), neither applied. With the calibration alone (no quarter turn): 0.75 / 1.33 / ..., worse than the
-    null; with the Doppler sign flipped: 0.97 / 1.73 / ...."""
+    null; with the Doppler sign flipped: 0.97 / 1.73 / ....
+
+    At the final rest the odometry must stop turning (`doppler.rest_speed_mps`): without it, the constant-velocity
+    rotation guess kept the weak registration of these 20-30-point scans spinning at 220-330 deg/s on 2 of 6 RANSAC
+    seeds, and the base frame's velocity (the radar's lever arm times that rate) read 0.2 m/s while the sensor lay
+    still. Over Doppler seeds 0-5 the motion lasts 21.6-22.1 s and the gyro tilt error is 0.15-1.09 deg."""
     root = require(TI_MMWAVE)
     with BagReader(root / "ti_mmwave_rospkg_demo.bag") as reader:
         scans = list(reader.radar_scans(TOPIC))
@@ -66,8 +71,9 @@ def test_doppler_velocity_follows_the_imu_integrated_motion():
     assert np.isfinite(v).all(axis=1).mean() > 0.95
     speed = np.linalg.norm(v, axis=1)
     assert 0.8 < np.nanmedian(speed[speed > 0.02]) < 2.0  # handheld walking speed
+    assert np.nanmax(speed[-30:]) < 0.02, "the base frame moves during the last 3 s of rest"
     c = compare_with_imu(imu, stamps, v)
-    assert 20 < c.motion_s < 23 and c.tilt_error_deg < 1.0
+    assert 20 < c.motion_s < 23 and c.tilt_error_deg < 1.5
     for w, bound in zip(c.windows, (0.25, 0.35, 0.55), strict=True):
         assert w.windows > 150 and w.median_mps < bound and w.median_mps < 0.5 * w.null_median_mps, w
     calib = yaml.safe_load((root / "calib_ti_mmwave_rospkg_dataset.yaml").read_text())

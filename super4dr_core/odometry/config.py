@@ -90,7 +90,7 @@ class DopplerConfig:
 
     enabled: bool = True  # ego velocity from the radial velocities (when the cloud has them): prior and mover check
     inlier_threshold_mps: float = bounded(0.25, 0.0)  # RANSAC: a point agrees within this radial speed (m/s)
-    ransac_iterations: int = bounded(60, 1)  # RANSAC hypotheses per scan
+    ransac_iterations: int = bounded(300, 1)  # RANSAC hypotheses per scan (60 let one RadarScenes run of 3 diverge)
     min_inliers: int = bounded(8, 3)  # fewer agreeing points: no velocity for this scan
     min_inlier_ratio: float = bounded(0.3, 0.0, 1.0)  # a smaller agreeing fraction: no velocity for this scan
     max_residual_rms_mps: float = bounded(0.2, 0.0)  # a worse fit of the inliers: no velocity for this scan (m/s)
@@ -100,6 +100,9 @@ class DopplerConfig:
     # (a large mover can outvote the static scene); after max_rejections in a row it is trusted again
     max_acceleration_mps2: float = bounded(15.0, 0.0)
     max_rejections: int = bounded(3, 0)  # rejected velocities in a row before one is trusted again
+    # a radar slower than this (m/s, its own frame) is at rest: the step's rotation guess is none instead of the
+    # constant-velocity one, which a weak registration (a few dozen points) otherwise kept turning (0: off)
+    rest_speed_mps: float = bounded(0.05, 0.0)
     seed: int = 0  # RANSAC random seed (runs are repeatable)
 
 

@@ -68,8 +68,7 @@ def estimate_ego_velocity(xyz: np.ndarray, rrv: np.ndarray, config: DopplerConfi
     # sets are solved and scored all at once.
     fit = idx_ok if len(idx_ok) <= RANSAC_SCORE_POINTS else rng.choice(idx_ok, RANSAC_SCORE_POINTS, replace=False)
     A_fit, b_fit = A[fit], b[fit]
-    # one draw per minimal set, in the order a loop over them would draw (the same hypotheses for a given seed)
-    samples = np.array([rng.choice(idx_ok, size=dims, replace=False) for _ in range(cfg.ransac_iterations)])
+    samples = idx_ok[minimal_sets(rng, len(idx_ok), dims, cfg.ransac_iterations)]
     As = A[samples]  # (iterations, dims, dims)
     if backend == "numba":
         from super4dr_core.odometry import _kernels  # deferred: numba compiles (or loads) on first use
@@ -106,6 +105,19 @@ def estimate_ego_velocity(xyz: np.ndarray, rrv: np.ndarray, config: DopplerConfi
     if planar:
         v = np.append(v, 0.0)
     return EgoVelocity(v, inliers, rms, reason == "", reason, cov)
+
+
+def minimal_sets(rng: np.random.Generator, n: int, size: int, count: int) -> np.ndarray:
+    """`count` RANSAC minimal sets (count, size) of `size` distinct indices in [0, n), n >= size, uniform over
+    them: drawn all at once, the sets with a repeated index drawn again (one `rng.choice` per set cost 1.2 of the
+    2.8 ms of a 5,000-point scan's velocity)."""
+    sets = rng.integers(0, n, size=(count, size))
+    while True:
+        ordered = np.sort(sets, axis=1)
+        repeated = (ordered[:, 1:] == ordered[:, :-1]).any(axis=1)
+        if not repeated.any():
+            return sets
+        sets[repeated] = rng.integers(0, n, size=(int(np.count_nonzero(repeated)), size))
 
 
 def _fit_numpy(A_fit: np.ndarray, b_fit: np.ndarray, As: np.ndarray, bs: np.ndarray, threshold: float, dims: int

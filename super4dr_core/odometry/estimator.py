@@ -288,6 +288,10 @@ class RadarOdometry:
             reference = ego.velocity_mps if ego.valid else self._sensor.doppler[1] if rejected else None
             if reference is not None:
                 xyz = xyz[~dynamic_mask(xyz, rrv, reference, cfg.doppler.dynamic_threshold_mps)]
+            if ego.valid and float(np.linalg.norm(ego.velocity_mps)) < cfg.doppler.rest_speed_mps:
+                # at rest (a zero-velocity update): no rotation guess; turning in place about the radar is the
+                # one motion Doppler cannot see, and the registration still finds it
+                delta_pred[:3, :3] = np.eye(3)
         if T_base_sensor is not None:  # from here on the base frame
             xyz = transform_points(T_base_sensor, xyz)
             if ego is not None and ego.valid:
