@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -20,7 +21,16 @@ TEST_DOMAIN_ID = int(os.environ.get("SUPER4DR_TEST_DOMAIN_ID", "77"))
 apply_loopback_env(TEST_DOMAIN_ID)  # before anything imports rclpy
 os.environ.setdefault("AMENT_PREFIX_PATH", sys.prefix)
 # the nodes' default output locations and ROS's logs are under $ROS_HOME (~/.ros): a suite of its own
-os.environ["ROS_HOME"] = tempfile.mkdtemp(prefix="super4dr_test_ros_home_")
+ROS_HOME = os.environ["ROS_HOME"] = tempfile.mkdtemp(prefix="super4dr_test_ros_home_")
+
+
+def pytest_sessionfinish(session, exitstatus):
+    """The suite's ROS_HOME is removed after a passing run and kept after a failing one (the nodes' logs)."""
+    if exitstatus == 0:
+        shutil.rmtree(ROS_HOME, ignore_errors=True)
+    else:
+        print(f"\nROS logs of this run: {ROS_HOME}", file=sys.stderr)
+
 
 SHARED_DATA = ROOT.parent / "shared" / "data"
 VOD_BAGS = SHARED_DATA / "vod_radar_xyz"
