@@ -37,9 +37,9 @@ def test_front_radars_together_beat_each_alone_through_the_cli(tmp_path):
     0.0086-0.0096 / r_rel 0.0098-0.0115, radar_3 alone 0.0160-0.0168 / 0.0211-0.0230, both 0.0081-0.0091 /
     0.0099-0.0114: the pair beats the weaker radar by far and matches the better one within the seeds' spread
     (20 %; with 60 hypotheses it beat radar_2 on one seed of three, and one run of the pair of three diverged:
-    t_rel 0.195);
-    all four 0.08-0.76 / 0.13-1.14 over the same seeds (0.08-0.20 with 60 hypotheses): the side radars'
-    registrations pull the rotation off, and where they do is chaotic, so only that it runs is held for them."""
+    t_rel 0.195). All four: 0.08-0.76 / 0.13-1.14 over the same seeds (0.08-0.20 with 60 hypotheses): the side
+    radars' registrations pull the rotation off, and where they do is chaotic, so only that it runs is held for
+    them."""
     root = require(RADARSCENES)
     ext = yaml.safe_load((root / "extrinsics.yaml").read_text())["/**"]["ros__parameters"]["extrinsics"]
     single = {}

@@ -110,7 +110,7 @@ def estimate_ego_velocity(xyz: np.ndarray, rrv: np.ndarray, config: DopplerConfi
 def minimal_sets(rng: np.random.Generator, n: int, size: int, count: int) -> np.ndarray:
     """`count` RANSAC minimal sets (count, size) of `size` distinct indices in [0, n), n >= size, uniform over
     them: drawn all at once, the sets with a repeated index drawn again (one `rng.choice` per set cost 1.2 of the
-    2.8 ms of a 5,000-point scan's velocity)."""
+    2.2 ms of a 5,000-point scan's velocity, timed interleaved with this)."""
     sets = rng.integers(0, n, size=(count, size))
     while True:
         ordered = np.sort(sets, axis=1)
