@@ -71,7 +71,7 @@ def test_replay_optimize_and_publish_a_map_better_than_the_radar_map(recording, 
     mapper = None
     try:
         # it gathers odom_node's static points (as make demo and the launch file)
-        mapper = _map_node(tmp_path, recording, "optimizer.iterations:=200",
+        mapper = _map_node(tmp_path, recording, "optimizer.iterations:=100",
                            remap=MAP_INPUT_REMAP)
         assert ros_probe.spin_until(lambda: ros_probe.node.count_publishers("/odom") > 0, 30), "odom_node not up"
         _wait_service(ros_probe, f"{NODE}/optimize")

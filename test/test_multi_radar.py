@@ -4,6 +4,7 @@ with its own extrinsic (the recording's extrinsics.yaml) and its own Doppler lin
 from __future__ import annotations
 
 import json
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -42,27 +43,33 @@ def test_front_radars_together_beat_each_alone_through_the_cli(tmp_path):
     them."""
     root = require(RADARSCENES)
     ext = yaml.safe_load((root / "extrinsics.yaml").read_text())["/**"]["ros__parameters"]["extrinsics"]
-    single = {}
+    runs = {"front": (FRONT, root / "extrinsics.yaml"), "all": (ALL, root / "extrinsics.yaml")}
     for k in (2, 3):
         cfg = tmp_path / f"radar_{k}.yaml"
         cfg.write_text(yaml.safe_dump({"extrinsics": {"base_radar": ext[f"base_radar_{k}"]}}))
-        single[k] = _cli(tmp_path, f"radar_{k}", [f"/radar_{k}/points"], cfg)["metrics"]
-    pair = _cli(tmp_path, "front", FRONT, root / "extrinsics.yaml")  # --extrinsics base_radar_2 base_radar_3
+        runs[f"radar_{k}"] = ([f"/radar_{k}/points"], cfg)
+    # the four runs are independent single-threaded processes: side by side they take half the wall time
+    with ThreadPoolExecutor(len(runs)) as pool:
+        futures = {name: pool.submit(_cli, tmp_path, name, *args) for name, args in runs.items()}
+        results = {name: f.result() for name, f in futures.items()}
+    single = {k: results[f"radar_{k}"]["metrics"] for k in (2, 3)}
+    pair = results["front"]  # --extrinsics base_radar_2 base_radar_3
     m = pair["metrics"]
     assert sum(pair["statuses"].values()) == 1606 + 1618
     assert m["t_rel"] < 0.7 * single[3]["t_rel"] and m["r_rel"] < 0.7 * single[3]["r_rel"], (m, single)
     assert m["t_rel"] < 1.2 * single[2]["t_rel"] and m["r_rel"] < 1.2 * single[2]["r_rel"], (m, single)
-    four = _cli(tmp_path, "all", ALL, root / "extrinsics.yaml")
+    four = results["all"]
     assert sum(four["statuses"].values()) == 6478 and four["metrics"]["t_rel"] < 1.0
 
 
 @pytest.mark.parametrize("topics", [["/radar_2/points"], FRONT, ALL], ids=["radar_2", "front", "all"])
 def test_the_node_takes_several_radar_topics_with_their_extrinsics(tmp_path, ros_probe, topics):
-    """The radars' topics replayed (first 25 s) into odom_node with input.topics, input.extrinsics and the
-    recording's extrinsics.yaml as a params file: every scan answered, the offline pipeline's accuracy.
-    Measured (25 s, 542 m): radar_2 alone t_rel 0.0086 / r_rel 0.0061, the front pair 0.0080 / 0.0064 (node and
-    offline within 0.001), all four 0.060 / 0.086 (offline 0.037 / 0.047); with four topics a few scans arrive
-    after a newer one (24 of 1327) and are counted on /diagnostics, not registered."""
+    """The radars' topics replayed (first 25 s, at twice the recorded rate) into odom_node with input.topics,
+    input.extrinsics and the recording's extrinsics.yaml as a params file: every scan answered, the offline
+    pipeline's accuracy. Measured (25 s, 542 m; two runs): radar_2 alone t_rel 0.0082 / r_rel 0.0062 (node and
+    offline the same), the front pair 0.0074 / 0.0057-0.0060 (offline 0.0074 / 0.0057), all four 0.050-0.48 /
+    0.065-1.00 (offline 0.072 / 0.105); a few scans arrive after a newer one of another radar (3 of 660 with two
+    topics, 36-52 of 1327 with four; 13-24 at the recorded rate) and are counted on /diagnostics, not registered."""
     from diagnostic_msgs.msg import DiagnosticArray
     from nav_msgs.msg import Odometry
 
@@ -82,7 +89,7 @@ def test_the_node_takes_several_radar_topics_with_their_extrinsics(tmp_path, ros
                        "-p", f"input.extrinsics:=[{', '.join(names)}]"], tmp_path / "node.log")
     try:  # what the node publishes before the probe is matched with it would be lost (volatile)
         assert ros_probe.spin_until(lambda: ros_probe.matched("/odom") > 0, 30), "node not up"
-        replay = start([exe("super4dr"), "replay", str(bag), "--topics", *topics, "--duration", "25"],
+        replay = start([exe("super4dr"), "replay", str(bag), "--topics", *topics, "--duration", "25", "--rate", "2"],
                        tmp_path / "replay.log")
         assert ros_probe.spin_until(lambda: replay.poll() is not None, 120), "replay did not finish"
         assert replay.returncode == 0, (tmp_path / "replay.log").read_text()
@@ -105,8 +112,8 @@ def test_the_node_takes_several_radar_topics_with_their_extrinsics(tmp_path, ros
     print(f"{topics}: node t_rel {online.t_rel:.4f} r_rel {online.r_rel:.4f}, offline {offline.t_rel:.4f} "
           f"{offline.r_rel:.4f}, {online.path_length_m:.0f} m, {len(odoms)} of {len(scans)} scans answered, "
           f"{out_of_order()} out of order")
-    if len(topics) < 4:  # with the side radars the result is unstable: 24 scans dropped change it (measured
-        # node 0.060 / 0.086, offline 0.037 / 0.047 over these 25 s)
+    if len(topics) < 4:  # with the side radars the result is unstable: the scans dropped change it (measured
+        # node 0.050-0.48 / 0.065-1.00, offline 0.072 / 0.105 over these 25 s)
         assert abs(online.t_rel - offline.t_rel) < 0.005 and abs(online.r_rel - offline.r_rel) < 0.005, \
             (online, offline)
         assert offline.t_rel < 0.02, offline
