@@ -57,6 +57,16 @@ def test_numba_matches_torch_forward_and_backward(seed):
         assert float(ga.abs().max()) > 0
 
 
+def test_depth_order_is_the_stable_sort():
+    # the binning's radix sort gives mergesort's order: ties in id order, negatives, one shared digit, 100k depths
+    from super4dr_core.mapping.render._kernels import depth_order
+
+    rng = np.random.default_rng(0)
+    for d in (np.round(rng.normal(size=20_000), 2) + 0.0, rng.uniform(2.0, 3.0, 100_000), np.full(7, 4.5),
+              rng.exponential(10.0, 100_000), np.array([], np.float64)):
+        assert np.array_equal(depth_order(d), np.argsort(d, kind="mergesort"))
+
+
 @pytest.mark.parametrize("seed", [0, 1])
 def test_alpha_extent_binning_changes_nothing_but_the_work(seed, monkeypatch):
     # binning by the box where alpha >= 1/255 (per axis, opacity-aware) must give the image and gradients of
