@@ -45,6 +45,7 @@ def test_demo_simulates_replays_and_reports(tmp_path):
     from super4dr_core.mapping.spool import KeyframeSpool
 
     (recording,) = (out / "cache").glob("sim_street_*")
+    assert [p.name for p in recording.glob("*.mcap")] == [f"{recording.name}.mcap"]  # named as its recording
     online = KeyframeSpool(out / "spool").keyframes()
     assert metrics["registration"] == "planar"  # the simulated street: a car on level ground
     config = recording_config(recording, planar=True)

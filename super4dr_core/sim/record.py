@@ -125,8 +125,9 @@ def simulation_digest(config: SimConfig, **extra) -> str:
 def cached_recording(cache_dir: str | Path, config: SimConfig, *, progress: bool = False) -> tuple[Path, bool]:
     """The recording of `config` under cache_dir, generated on first use: (path, True when it was reused).
 
-    Keyed by scene, seed and a hash of the config and versions; written to a temporary folder and renamed, so an
-    interrupted run never leaves a half recording behind.
+    Keyed by scene, seed and a hash of the config and versions; written inside a temporary folder and moved out
+    when complete, so an interrupted run never leaves a half recording behind (and the bag inside is named after
+    the recording, `<name>.mcap`: the writer names it after its folder).
     """
     path = Path(cache_dir) / f"sim_{config.scene}_seed{config.seed}_{simulation_digest(config)}"
     if (path / "simulation.yaml").exists():
@@ -134,7 +135,8 @@ def cached_recording(cache_dir: str | Path, config: SimConfig, *, progress: bool
     tmp = path.with_name(path.name + ".partial")
     shutil.rmtree(tmp, ignore_errors=True)
     shutil.rmtree(path, ignore_errors=True)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    record(config, tmp, progress=progress)
-    tmp.rename(path)
+    tmp.mkdir(parents=True)
+    record(config, tmp / path.name, progress=progress)
+    (tmp / path.name).rename(path)
+    tmp.rmdir()
     return path, False
