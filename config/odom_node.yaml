@@ -24,8 +24,9 @@ super4dr_odometry:
       max_rotation_deviation_deg: 10.0  # a result rotated further from the guess is rejected (a flip)
       motion_prior_std: [1.0, 1.0, 0.03, 0.3, 0.3, 3.0]  # x y z m, roll pitch yaw deg per scan; [] = off
       motion_model_std: [1.0, 1.0, 0.3, 2.0, 2.0, 5.0]   # skipped scans: velocity std x y z m/s, roll pitch yaw deg/s
+      level_guess: true           # the step's guess turns about z only (roll/pitch rates not extrapolated; geometric mode)
       planar: false               # true: each step's yaw and x, y only (ground vehicles on level ground; VoD:
-                                  # r_rel 0.067 -> 0.033 deg/m, t_rel 0.032 -> 0.026 m/m); slopes are then not tracked
+                                  # r_rel 0.065 -> 0.033 deg/m, t_rel 0.031 -> 0.026 m/m); slopes are then not tracked
     doppler:                      # used only when clouds carry radial velocity
       enabled: true
       inlier_threshold_mps: 0.25

@@ -118,22 +118,32 @@ def test_bad_simulate_arguments_are_one_line_errors(tmp_path):
 
 def test_geometric_odometry_tracks_the_demo_drive():
     """The embedded demo drive (street, seed 0, 30 s, a stop halfway) as the demo registers it (planar: a car on a
-    level street). Measured over Doppler RANSAC seeds 0-2: t_rel 0.009-0.010, r_rel 0.019-0.024 deg/m, ATE
-    0.22-0.29 m. The 6-DoF default is not stable on this drive: 0.056-0.094 / 0.18-0.29 over the same seeds (its
-    tilt drifts; 0.028-0.059 before the simulator's first scan got its full speed), so it is not what is held here."""
+    level street), and in 6-DoF. Measured over Doppler RANSAC seeds 0-2 (t_rel, r_rel deg/m, ATE m): planar
+    0.009-0.010 / 0.019-0.024 / 0.22-0.29; 6-DoF 0.012-0.019 / 0.029-0.041 / 0.27-0.48 with the default
+    `registration.level_guess`, and 0.056-0.094 / 0.18-0.29 / 1.0-5.9 without it (the guess extrapolated each
+    step's roll and pitch error into the next: roll reached -21 deg, the height -16 m)."""
     from super4dr_core.eval.trajectory import evaluate_odometry
     from super4dr_core.pipeline import OdometryPipeline
     sim = Simulator(SimConfig(scene="street", seconds=30.0, seed=0))
-    pipeline = OdometryPipeline(from_dict(PipelineConfig, {"extrinsics": sim.extrinsics(),
-                                                           "registration": {"planar": True}}))
-    statuses = []
-    for k in range(len(sim.radar_times)):
-        pipeline.process(sim.radar_scan(k).scan)
-        statuses.append(pipeline.odometry.last_step.status)
-    m = evaluate_odometry(sim.ground_truth(sim.radar_times), pipeline.trajectory())
+    scans = [sim.radar_scan(k).scan for k in range(len(sim.radar_times))]
+
+    def run(registration):
+        pipeline = OdometryPipeline(from_dict(PipelineConfig, {"extrinsics": sim.extrinsics(),
+                                                               "registration": registration}))
+        statuses = []
+        for scan in scans:
+            pipeline.process(scan)
+            statuses.append(pipeline.odometry.last_step.status)
+        return evaluate_odometry(sim.ground_truth(sim.radar_times), pipeline.trajectory()), statuses
+
+    m, statuses = run({"planar": True})
     assert m.path_length_m > 200
     assert m.t_rel < 0.015 and m.r_rel < 0.035 and m.ate_rmse_m < 0.5
     assert set(statuses[1:]) == {"registered"}  # from the first scan on (its Doppler velocity is the true one)
+    level, _ = run({})
+    assert level.t_rel < 0.03 and level.r_rel < 0.06 and level.ate_rmse_m < 1.0, level
+    extrapolated, _ = run({"level_guess": False})
+    assert extrapolated.r_rel > 2.0 * level.r_rel, (extrapolated, level)
 
 
 def test_simulate_from_a_config_file_with_flags_on_top(tmp_path):

@@ -63,6 +63,13 @@ class RegistrationConfig:
     # uncertainty a step carried by the constant-velocity model adds (skipped scans, failed registrations): std
     # of x y z (m/s) roll pitch yaw (deg/s) of the velocity, times the time since the last scan (>= 0.1 s)
     motion_model_std: tuple[float, ...] = (1.0, 1.0, 0.3, 2.0, 2.0, 5.0)
+    # the registration's guess (and its motion prior's mean) keeps the constant-velocity turn about z but no roll
+    # or pitch rate: each scan starts at the tilt the last one ended with, and roll and pitch change only as far
+    # as the registration finds them (a radar's narrow elevation makes them its noisiest part: extrapolated, a
+    # step's error there went on turning the next guesses, roll reached 20 deg in 30 s on the simulated street).
+    # z of the frame the registration works in (the radar's; the base's with several radars). Geometric mode
+    # (the network makes its own step); skipped scans still move by the full constant velocity; false: off
+    level_guess: bool = True
     # each registered step reduced to its yaw and x, y in the frame the registration works in (the radar's, the
     # base's with extrinsics): for ground vehicles on level ground, whose radar's narrow elevation makes roll,
     # pitch and height the noisiest part of a step; slopes are then not tracked (height and tilt keep the first)

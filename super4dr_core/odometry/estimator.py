@@ -320,14 +320,17 @@ class RadarOdometry:
                                 dt, cov_step=self._motion_model_covariance(dt))
 
         reg_cfg = cfg.registration
+        T_guess = T_pred  # where the registration starts, and the mean of its motion prior
+        if self.learned is None and reg_cfg.level_guess and not reg_cfg.planar:
+            T_guess = self.last_pose @ _level(invert(self.last_pose) @ T_pred)
         planar = is_planar(xyz)
         threshold = self.threshold.value(planar=planar, spacing_m=self.budget.voxel_m)
         result = register_points(
-            xyz, self.local_map, T_pred, threshold,
+            xyz, self.local_map, T_guess, threshold,
             max_iterations=reg_cfg.max_iterations, convergence_m=reg_cfg.convergence_m,
             min_correspondences=reg_cfg.min_correspondences,
         )
-        deviation_deg = float(np.degrees(rotation_angle_rad(invert(T_pred)[:3, :3] @ result.T[:3, :3])))
+        deviation_deg = float(np.degrees(rotation_angle_rad(invert(T_guess)[:3, :3] @ result.T[:3, :3])))
         if not result.ok or deviation_deg > reg_cfg.max_rotation_deviation_deg:
             why = (f"{result.correspondences} correspondences" if not result.ok
                    else f"rotated {deviation_deg:.0f} deg from the guess")
@@ -335,7 +338,7 @@ class RadarOdometry:
             return self._commit(OdometryStep(T_odom_radar=T_pred, status="motion_model", message=msg,
                                              correspondences=result.correspondences, **base), dt,
                                 cov_step=self._motion_model_covariance(dt))
-        T, cov_step = self._fuse_motion_prior(T_pred, result.T, result.covariance)
+        T, cov_step = self._fuse_motion_prior(T_guess, result.T, result.covariance)
         if self.learned is not None and cfg.model.rotation == "network":
             if cfg.model.tilt == "registration":  # the step's yaw from the network, roll and pitch registered
                 R_last = self.last_pose[:3, :3]
@@ -347,10 +350,18 @@ class RadarOdometry:
         message = ""
         if ego is not None and ego.valid and dt > 0:
             T, message = self._fuse_doppler(T, result.covariance[:3, :3], ego, dt)
-        self.threshold.update(invert(T_pred) @ T, float(np.median(np.linalg.norm(xyz, axis=1))))
+        self.threshold.update(invert(T_guess) @ T, float(np.median(np.linalg.norm(xyz, axis=1))))
         # the next scan's grid is built in the background, for the threshold this scan's update leads to
         self.local_map.add(transform_points(T, xyz),
                            radius_hint_m=self.threshold.value(planar=planar, spacing_m=self.budget.voxel_m))
         return self._commit(OdometryStep(T_odom_radar=T, status="registered", message=message,
                                          correspondences=result.correspondences, points_radar=xyz, **base), dt,
                             cov_step=cov_step)
+
+
+def _level(step: np.ndarray) -> np.ndarray:
+    """A step's rotation reduced to its turn about z (ZYX yaw), its translation kept: the registration's guess
+    under `registration.level_guess`."""
+    out = step.copy()
+    out[:3, :3] = planar_part(step)[:3, :3]
+    return out
