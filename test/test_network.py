@@ -512,8 +512,9 @@ def test_shipped_checkpoint_tracks_a_real_vod_sequence(vod_bag):
 def test_on_hills_the_registration_tilt_tracks_pitch_and_the_default_keeps_its_first(tmp_path):
     """Simulated rolling hills of 8 % grade (`simple_world`, max_grade 0.08: +-4.6 deg of pitch, 4 m of height):
     with the shipped checkpoint, `model.tilt: registration` follows the pitch (measured max error 1.0 deg, t_rel
-    0.004) like the geometric estimator (1.7 deg, 0.003); the default `tilt: network` keeps the first tilt (4.5
-    deg, t_rel 0.046): the cost of its better rotation on the flat VoD bags, measured and kept as an option."""
+    0.004) like the geometric estimator (2.1 deg, 0.005 with its level guess; 1.4 deg, 0.003 without); the default
+    `tilt: network` keeps the first tilt (4.5 deg, t_rel 0.046): the cost of its better rotation on the flat VoD
+    bags, measured and kept as an option."""
     from pathlib import Path
 
     import super4dr_core.odometry as odometry_pkg
