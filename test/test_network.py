@@ -391,7 +391,9 @@ def test_refined_learned_mode_takes_its_tilt_from_the_registration(tmp_path):
     true_pitch = np.array([pitch_deg(T) for T in truth])
     errors = {}
     learned = {"model": {"path": str(tmp_path / "untrained.pt"), "tilt": "registration"}}
-    for name, config in (("learned", learned), ("geometric", {})):
+    # the geometric estimator from the same constant-velocity tilt the stand-in keeps (its default level guess:
+    # 0.64 deg here, the stand-in 1.19, the geometric one without the level guess 0.98)
+    for name, config in (("learned", learned), ("geometric", {"registration": {"level_guess": False}})):
         odo = RadarOdometry(from_dict(OdometryConfig, config))
         if name == "learned":
             odo.learned = TrueHeading()
