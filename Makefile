@@ -29,8 +29,9 @@ $(VENV)/.project-stamp: $(VENV)/.deps-stamp $(PROJECT_SOURCES)
 demo: setup
 	$(ROSENV) && $(PY) -m super4dr_ros.demo --out out/demo
 
+# the installed package (test/conftest.py; `python -m pytest` would put the source tree first on sys.path)
 test: setup
-	$(ROSENV) && $(PY) -m pytest -q test
+	$(ROSENV) && SUPER4DR_TEST_INSTALLED=1 $(VENV)/bin/pytest -q test
 
 bench: setup
 	$(ROSENV) && $(PY) bench/bench_odometry.py --data $(DATA) && $(PY) bench/bench_node_latency.py && $(PY) bench/bench_cold_start.py \

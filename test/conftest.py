@@ -11,7 +11,11 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+# `make test` tests the installed package (SUPER4DR_TEST_INSTALLED=1: `make setup` has just installed this tree and
+# compiled its numba kernels into the installed cache; the source tree's own cache is empty on a fresh clone, and
+# the suite compiled every kernel set again, serially: about 3-4 min of a CI run); by hand, the source tree
+if os.environ.get("SUPER4DR_TEST_INSTALLED") != "1":
+    sys.path.insert(0, str(ROOT))
 
 from super4dr_ros.loopback import apply_loopback_env  # noqa: E402
 
