@@ -10,6 +10,7 @@ import numpy as np
 from super4dr_core.geometry import (
     adjoint,
     invert,
+    make_pose,
     orthonormalized,
     planar_part,
     rotation_angle_rad,
@@ -321,8 +322,9 @@ class RadarOdometry:
 
         reg_cfg = cfg.registration
         T_guess = T_pred  # where the registration starts, and the mean of its motion prior
-        if self.learned is None and reg_cfg.level_guess and not reg_cfg.planar:
-            T_guess = self.last_pose @ _level(invert(self.last_pose) @ T_pred)
+        if self.learned is None and reg_cfg.level_guess and not reg_cfg.planar:  # its turn about z only
+            step = invert(self.last_pose) @ T_pred
+            T_guess = self.last_pose @ make_pose(planar_part(step)[:3, :3], step[:3, 3])
         planar = is_planar(xyz)
         threshold = self.threshold.value(planar=planar, spacing_m=self.budget.voxel_m)
         result = register_points(
@@ -357,11 +359,3 @@ class RadarOdometry:
         return self._commit(OdometryStep(T_odom_radar=T, status="registered", message=message,
                                          correspondences=result.correspondences, points_radar=xyz, **base), dt,
                             cov_step=cov_step)
-
-
-def _level(step: np.ndarray) -> np.ndarray:
-    """A step's rotation reduced to its turn about z (ZYX yaw), its translation kept: the registration's guess
-    under `registration.level_guess`."""
-    out = step.copy()
-    out[:3, :3] = planar_part(step)[:3, :3]
-    return out
