@@ -5,7 +5,11 @@ by the registration, and how well the learned confidence W separates static poin
 clutter (AUROC against the simulator's per-point labels; target >= 0.85), for each model before and after training.
 
     python bench/bench_features.py [--train-seeds 0 1] [--val-seed 5] [--test-seeds 10 11] [--seconds 20]
-                                   [--epochs 3] [--out out/bench/features]
+                                   [--epochs 3] [--seeds 0 1 2] [--models features xyz] [--out out/bench/features]
+
+--seeds runs each model's training once per training seed (initialisation, batch order, augmentation; the
+simulated drives stay the same) and reports each stage's mean and sample std over them, and the gain of training
+(untrained minus trained, paired per seed) against that spread.
 """
 
 from __future__ import annotations
@@ -85,20 +89,15 @@ def main() -> int:
     ap.add_argument("--epochs", type=int, default=3)
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--seeds", type=int, nargs="+", default=None, help="training seeds (default: the config's)")
+    ap.add_argument("--models", nargs="+", choices=("features", "xyz"), default=["features", "xyz"])
     ap.add_argument("--out", type=Path, default=Path("out/bench/features"))
     args = ap.parse_args()
 
     import torch
 
     from super4dr_core.config import load_yaml
-    from super4dr_core.odometry.checkpoint import load_checkpoint
-    from super4dr_core.odometry.train import (
-        TrainConfig,
-        best_checkpoint_path,
-        prepare_sequence,
-        save_untrained,
-        train,
-    )
+    from super4dr_core.odometry.train import TrainConfig, prepare_sequence
 
     torch.set_num_threads(args.threads)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -107,42 +106,76 @@ def main() -> int:
                                                                            *args.test_seeds}}
     print(f"simulated {len(data)} drives in {time.perf_counter() - t0:.0f} s", flush=True)
     results: dict = {"config": vars(args) | {"out": str(args.out)}, "models": {}}
-    for features in (True, False):
-        name = "features" if features else "xyz"
+    for name in args.models:
         config = load_yaml(TrainConfig, CONFIG)
-        config.network.use_features = features
+        config.network.use_features = name == "features"
         config.epochs, config.lr, config.patience, config.threads = args.epochs, args.lr, 2, args.threads
         prep = {seed: prepare_sequence(f"{args.scene}_{seed}", scans, config.network, gt=gt, teacher=True)
                 for seed, (scans, _, gt) in data.items()}
-        out = args.out / f"{name}.pt"
-        save_untrained(config, args.out / f"{name}_untrained.pt")
-        t = time.perf_counter()
-        history = train([prep[s] for s in args.train_seeds], config, out, val_seqs=[prep[args.val_seed]])
-        row: dict = {"train_s": time.perf_counter() - t, "history": history}
-        for stage, path in (("untrained", args.out / f"{name}_untrained.pt"), ("trained", best_checkpoint_path(out))):
-            net = load_checkpoint(path)[0]
-            per_seed = {}
-            for seed in args.test_seeds:
-                scans, kinds, gt = data[seed]
-                per_seed[seed] = {"auroc": confidence_auroc(net, prep[seed], kinds),
-                                  "alone": odometry_metrics(name, scans, gt, path, refine=False),
-                                  "refined": odometry_metrics(name, scans, gt, path, refine=True)}
-            row[stage] = per_seed
-            mean = {k: float(np.mean([v[k] for v in per_seed.values()])) for k in ("auroc",)}
-            for mode in ("alone", "refined"):
-                for m in ("t_rel", "r_rel"):
-                    mean[f"{mode}_{m}"] = float(np.mean([v[mode][m] for v in per_seed.values()]))
-            row[f"{stage}_mean"] = mean
-            print(f"{name:8s} {stage:9s} AUROC {mean['auroc']:.3f}  alone t_rel {mean['alone_t_rel']:.4f} r_rel "
-                  f"{mean['alone_r_rel']:.4f}  refined t_rel {mean['refined_t_rel']:.4f} r_rel "
-                  f"{mean['refined_r_rel']:.4f}", flush=True)
-        results["models"][name] = row
+        runs = {}
+        for train_seed in args.seeds if args.seeds is not None else [config.seed]:
+            config.seed = train_seed
+            tag = name if args.seeds is None else f"{name}_seed{train_seed}"
+            runs[train_seed] = train_and_measure(tag, config, prep, data, args)
+        results["models"][name] = runs if args.seeds is not None else runs[config.seed]
+        if args.seeds is not None:
+            results["models"][name + "_over_seeds"] = over_seeds(name, runs)
     geo = {seed: odometry_metrics("geometric", data[seed][0], data[seed][2], None, True) for seed in args.test_seeds}
     results["geometric"] = {"per_seed": geo, "t_rel": float(np.mean([g["t_rel"] for g in geo.values()])),
                             "r_rel": float(np.mean([g["r_rel"] for g in geo.values()]))}
     print(f"geometric          t_rel {results['geometric']['t_rel']:.4f} r_rel {results['geometric']['r_rel']:.4f}")
     (args.out / "features.json").write_text(json.dumps(results, indent=1, default=float))
     return 0
+
+
+def train_and_measure(name: str, config, prep: dict, data: dict, args) -> dict:
+    """Train one model (`config`, its seed) on the training drives and measure it and its untrained start on the
+    held-out drives."""
+    from super4dr_core.odometry.checkpoint import load_checkpoint
+    from super4dr_core.odometry.train import best_checkpoint_path, save_untrained, train
+
+    out = args.out / f"{name}.pt"
+    save_untrained(config, args.out / f"{name}_untrained.pt")
+    t = time.perf_counter()
+    history = train([prep[s] for s in args.train_seeds], config, out, val_seqs=[prep[args.val_seed]])
+    row: dict = {"train_s": time.perf_counter() - t, "history": history}
+    for stage, path in (("untrained", args.out / f"{name}_untrained.pt"), ("trained", best_checkpoint_path(out))):
+        net = load_checkpoint(path)[0]
+        per_seed = {}
+        for seed in args.test_seeds:
+            scans, kinds, gt = data[seed]
+            per_seed[seed] = {"auroc": confidence_auroc(net, prep[seed], kinds),
+                              "alone": odometry_metrics(name, scans, gt, path, refine=False),
+                              "refined": odometry_metrics(name, scans, gt, path, refine=True)}
+        row[stage] = per_seed
+        mean = {k: float(np.mean([v[k] for v in per_seed.values()])) for k in ("auroc",)}
+        for mode in ("alone", "refined"):
+            for m in ("t_rel", "r_rel"):
+                mean[f"{mode}_{m}"] = float(np.mean([v[mode][m] for v in per_seed.values()]))
+        row[f"{stage}_mean"] = mean
+        print(f"{name:8s} {stage:9s} AUROC {mean['auroc']:.3f}  alone t_rel {mean['alone_t_rel']:.4f} r_rel "
+              f"{mean['alone_r_rel']:.4f}  refined t_rel {mean['refined_t_rel']:.4f} r_rel "
+              f"{mean['refined_r_rel']:.4f}", flush=True)
+    return row
+
+
+def over_seeds(name: str, runs: dict) -> dict:
+    """Mean and sample std over the training seeds of each stage's held-out means, and of the gain of training
+    (untrained minus trained, per seed; for the AUROC trained minus untrained: positive is better either way)."""
+    out: dict = {}
+    keys = runs[next(iter(runs))]["trained_mean"].keys()
+    for part in ("untrained", "trained", "gain"):
+        out[part] = {}
+        for k in keys:
+            if part == "gain":
+                sign = -1.0 if k == "auroc" else 1.0
+                v = np.array([sign * (r["untrained_mean"][k] - r["trained_mean"][k]) for r in runs.values()])
+            else:
+                v = np.array([r[f"{part}_mean"][k] for r in runs.values()])
+            out[part][k] = {"mean": float(v.mean()), "std": float(v.std(ddof=1)) if len(v) > 1 else 0.0}
+        print(f"{name:8s} {part:9s} over seeds {sorted(runs)}: " + ", ".join(
+            f"{k} {v['mean']:.4f} +- {v['std']:.4f}" for k, v in out[part].items()), flush=True)
+    return out
 
 
 if __name__ == "__main__":
