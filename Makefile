@@ -49,8 +49,10 @@ bench-ablation: setup  # the loss ablation over three seeds (trains 21 networks,
 bench-loo: setup  # the shipped training recipe, leave-one-out over the VoD bags (5 trainings: about 25 min)
 	$(ROSENV) && $(PY) bench/bench_odometry_loo.py --data $(DATA)
 
-bench-features: setup  # feature vs xyz-only model vs geometric on held-out simulated drives, confidence AUROC (about 40 min)
-	$(ROSENV) && $(PY) bench/bench_features.py --seconds 20 --epochs 3 --train-seeds 0 1 2 --test-seeds 10 11 --threads 1
+FEATURES_ARGS = --seconds 20 --epochs 3 --train-seeds 0 1 2 --test-seeds 10 11 --threads 1 --seeds 0 1 2
+bench-features: setup  # feature vs xyz-only model vs geometric on held-out simulated drives, confidence AUROC, 3 training seeds each (about 60 min: the two models in parallel)
+	$(ROSENV) && $(PY) bench/bench_features.py $(FEATURES_ARGS) --models features --out out/bench/features/features & pid=$$!; \
+		$(ROSENV) && $(PY) bench/bench_features.py $(FEATURES_ARGS) --models xyz --out out/bench/features/xyz; rc=$$?; wait $$pid && exit $$rc
 
 bench-radarscenes: setup  # feature vs xyz-only model vs geometric on held-out time ranges of RadarScenes seq105, AUROC from its labels (about 17 min: two trainings in parallel)
 	$(ROSENV) && $(PY) bench/bench_radarscenes.py --models features --geometric --out out/bench/radarscenes & pid=$$!; \
