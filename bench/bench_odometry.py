@@ -1,6 +1,7 @@
 """Benchmark: our geometric odometry (6-DoF, and `registration.planar`: yaw and x, y steps, `geometric_planar`),
 the learned estimator (network step refined by the registration, keeping the network's rotation (`learned`, the
-default) or the registration's (`learned_reg`; `learned_reg_planar` with the planar registration), and the network
+default) or the registration's (`learned_reg`; `learned_reg_planar` with the planar registration), or the network's
+roll and pitch under the registration's heading (`learned_yaw`, `model.yaw: registration`), and the network
 alone) and KISS-ICP (Python API, frame-to-map, voxel 0.5 m, max range 100 m) on the same frames of every bag in a
 data folder, in one process. Prints a table and writes JSON.
 
@@ -35,14 +36,14 @@ def find_bags(data: Path) -> list[Path]:
     return sorted(p.parent for p in data.glob("*/metadata.yaml"))
 
 
-def run_ours(scans, model: str = "", refine: bool = True, rotation: str = "network", planar: bool = False
-             ) -> tuple[np.ndarray, list[float]]:
+def run_ours(scans, model: str = "", refine: bool = True, rotation: str = "network", planar: bool = False,
+             yaw: str = "network") -> tuple[np.ndarray, list[float]]:
     from super4dr_core.config import from_dict
     from super4dr_core.odometry import OdometryConfig
     from super4dr_core.warmup import warm_up
 
     warm_up(["odometry"])
-    model_cfg = {"path": model, "refine": refine, "rotation": rotation}
+    model_cfg = {"path": model, "refine": refine, "rotation": rotation, "yaw": yaw}
     odo = RadarOdometry(from_dict(OdometryConfig, {"model": model_cfg, "registration": {"planar": planar}}))
     poses, times = [], []
     for s in scans:
@@ -94,6 +95,7 @@ def main() -> int:
         methods["learned_reg"] = lambda scans: run_ours(scans, model, refine=True, rotation="registration")
         methods["learned_reg_planar"] = lambda scans: run_ours(scans, model, refine=True, rotation="registration",
                                                                planar=True)
+        methods["learned_yaw"] = lambda scans: run_ours(scans, model, refine=True, yaw="registration")
         methods["network"] = lambda scans: run_ours(scans, model, refine=False)
     methods["kiss"] = run_kiss  # last: its TBB worker threads outlive each call and would compete
     rows = [{"bag": name, "frames": len(scans)} for name, scans, _ in recordings]

@@ -403,6 +403,39 @@ def test_refined_learned_mode_takes_its_tilt_from_the_registration(tmp_path):
     assert errors["learned"] < max(1.25 * errors["geometric"], errors["geometric"] + 0.3), errors
 
 
+def test_refined_learned_mode_takes_its_yaw_from_the_registration(tmp_path):
+    """`model.yaw: registration`: the step's heading is the registration's (solved from the network's guess), its
+    roll and pitch the network's. A stand-in network whose heading is 0.3 deg off each step drifts with the
+    network's yaw; with the registration's the heading stays near the truth, and the tilt stays the stand-in's."""
+    save_untrained(from_dict(TrainConfig, {"network": TINY}), tmp_path / "untrained.pt")
+    scans, truth = simple_world.scans(60, seed=4)
+    bias = Rotation.from_euler("z", 0.3, degrees=True).as_matrix()
+    tilt = Rotation.from_euler("y", 0.05, degrees=True).as_matrix()  # the stand-in's own pitch, per step
+
+    class BiasedHeading:
+        def step(self, scan, prior):
+            step = prior.copy() if prior is not None else np.eye(4)
+            if prior is not None:  # its heading: the guess's planar rotation, 0.3 deg too far; its own tilt
+                yaw = Rotation.from_matrix(prior[:3, :3]).as_euler("ZYX")[0]
+                step[:3, :3] = bias @ Rotation.from_euler("z", yaw).as_matrix() @ tilt
+            return step
+
+    def euler_deg(T):
+        return np.degrees(Rotation.from_matrix(T[:3, :3]).as_euler("ZYX"))
+
+    true = np.array([euler_deg(T) for T in truth])
+    est = {}
+    for yaw in ("network", "registration"):
+        config = {"model": {"path": str(tmp_path / "untrained.pt"), "yaw": yaw}}
+        odo = RadarOdometry(from_dict(OdometryConfig, config))
+        odo.learned = BiasedHeading()
+        est[yaw] = np.array([euler_deg(odo.register_scan(s)) for s in scans])
+    heading_error = {k: float(np.abs(v[:, 0] - true[:, 0]).max()) for k, v in est.items()}
+    assert heading_error["network"] > 5.0 and heading_error["registration"] < 1.0, heading_error
+    # the network's pitch kept in both (0.05 deg per step after the first)
+    assert abs(est["registration"][-1, 1] - 0.05 * (len(scans) - 1)) < 0.2, est["registration"][-1]
+
+
 def test_odometry_cli_with_a_model(tiny_checkpoint, tmp_path):
     tmp, _, _ = tiny_checkpoint
     r = run([exe("super4dr"), "odometry", str(tmp / "rec"), "--model", str(tmp / "ckpt.pt"), "--gt-topic",

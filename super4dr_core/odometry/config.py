@@ -127,6 +127,9 @@ class ModelConfig:
     # registration's (tracks slopes; on the shared VoD bags it doubles r_rel, 0.034 -> 0.070 deg/m: the
     # registration's tilt drifts under a radar's narrow elevation)
     tilt: Literal["network", "registration"] = "network"
+    # with rotation "network": the yaw of a step, the network's or the registration's (solved from the network's
+    # guess; with tilt "network", the network's roll and pitch under the registration's heading)
+    yaw: Literal["network", "registration"] = "network"
     threads: int = bounded(1, 0)  # torch threads at inference: one is fastest for a 256-point pair (0: torch's default)
     # per-step uncertainty of the network alone (`refine: false`), std of x y z (m) roll pitch yaw (deg): the pose
     # covariance grows by it at every scan

@@ -342,11 +342,14 @@ class RadarOdometry:
                                 cov_step=self._motion_model_covariance(dt))
         T, cov_step = self._fuse_motion_prior(T_guess, result.T, result.covariance)
         if self.learned is not None and cfg.model.rotation == "network":
-            if cfg.model.tilt == "registration":  # the step's yaw from the network, roll and pitch registered
-                R_last = self.last_pose[:3, :3]
-                T[:3, :3] = R_last @ with_yaw_of(R_last.T @ T[:3, :3], R_last.T @ T_pred[:3, :3])
-            else:  # the registration's translation under the network's (planar) rotation
+            model = cfg.model
+            if model.tilt == "network" and model.yaw == "network":  # the registration's translation only
                 T[:3, :3] = T_pred[:3, :3]
+            elif model.tilt != model.yaw:  # the step's yaw from one, its roll and pitch from the other
+                R_last = self.last_pose[:3, :3]
+                net, reg = R_last.T @ T_pred[:3, :3], R_last.T @ T[:3, :3]
+                tilt, yaw = (reg, net) if model.tilt == "registration" else (net, reg)
+                T[:3, :3] = R_last @ with_yaw_of(tilt, yaw)
         if reg_cfg.planar:
             T = self.last_pose @ planar_part(invert(self.last_pose) @ T)
         message = ""
