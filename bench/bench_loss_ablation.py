@@ -47,10 +47,11 @@ VARIANTS = {  # cumulative, as in the paper's table, plus the cluster cues switc
 }
 
 
-def evaluate(ckpt: Path, bag: Path, planar: bool = False) -> dict[str, float]:
+def evaluate(ckpt: Path, bag: Path, planar: bool = False, yaw: bool = False) -> dict[str, float]:
     """t_rel / r_rel on `bag` of the network alone ("network") and refined by the registration ("refined", the
     default mode); with `planar`, also refined by the planar registration ("planar": the step's yaw from the
-    network, x, y from the registration, roll, pitch and height kept; `registration.planar`)."""
+    network, x, y from the registration, roll, pitch and height kept; `registration.planar`); with `yaw`, also
+    refined with the registration's heading under the network's tilt ("yaw": `model.yaw: registration`)."""
     from super4dr_core.eval.trajectory import evaluate_odometry
     from super4dr_core.io.bags import BagReader
     from super4dr_core.odometry import OdometryConfig, RadarOdometry
@@ -60,9 +61,11 @@ def evaluate(ckpt: Path, bag: Path, planar: bool = False) -> dict[str, float]:
         scans = list(reader.radar_scans("/radar/points"))
         gt = Trajectory(*reader.odometry("/ground_truth/odom"))
     out = {}
-    modes = [("network", False, False), ("refined", True, False)] + ([("planar", True, True)] if planar else [])
-    for name, refine, flat in modes:
-        odo = RadarOdometry(from_dict(OdometryConfig, {"model": {"path": str(ckpt), "refine": refine},
+    modes = [("network", False, False, "network"), ("refined", True, False, "network")]
+    modes += ([("planar", True, True, "network")] if planar else []) + ([("yaw", True, False, "registration")]
+                                                                         if yaw else [])
+    for name, refine, flat, heading in modes:
+        odo = RadarOdometry(from_dict(OdometryConfig, {"model": {"path": str(ckpt), "refine": refine, "yaw": heading},
                                                        "registration": {"planar": flat}}))
         poses = [odo.register_scan(s) for s in scans]
         m = evaluate_odometry(gt, Trajectory([s.stamp_ns for s in scans], np.asarray(poses)))
@@ -74,7 +77,9 @@ def report(row: dict) -> None:
     print(f"{row['variant']:24s} network t_rel {row['network_t_rel']:.4f} r_rel {row['network_r_rel']:.4f} | "
           f"refined t_rel {row['refined_t_rel']:.4f} r_rel {row['refined_r_rel']:.4f}"
           + (f" | planar t_rel {row['planar_t_rel']:.4f} r_rel {row['planar_r_rel']:.4f}" if "planar_t_rel" in row
-             else ""), flush=True)
+             else "")
+          + (f" | yaw t_rel {row['yaw_t_rel']:.4f} r_rel {row['yaw_r_rel']:.4f}" if "yaw_t_rel" in row else ""),
+          flush=True)
 
 
 METRICS = ("network_t_rel", "network_r_rel", "refined_t_rel", "refined_r_rel")

@@ -11,7 +11,9 @@ minus untrained, per seed) against that spread. Slow: about 5 x 4 min per seed o
                                        [--planar] [--out out/bench/odometry_loo.json]
 
 --planar also evaluates every network (trained and untrained) refined by the planar registration
-(`registration.planar`: the network's yaw, the registration's x, y), reported as planar_t_rel / planar_r_rel.
+(`registration.planar`: the network's yaw, the registration's x, y), reported as planar_t_rel / planar_r_rel;
+--yaw with the registration's heading under the network's tilt (`model.yaw: registration`), as yaw_t_rel /
+yaw_r_rel.
 """
 
 from __future__ import annotations
@@ -37,14 +39,14 @@ from super4dr_core.odometry.train import (  # noqa: E402
     train,
 )
 
-PLANAR = ("planar_t_rel", "planar_r_rel")
+EXTRA = ("planar_t_rel", "planar_r_rel", "yaw_t_rel", "yaw_r_rel")
 
 
 def summarise(rows: list[dict]) -> dict:
     """Per seed the fold means of the trained and the untrained network and their difference; over seeds the
     mean and the spread (sample std and max - min) of each."""
     seeds = sorted({r["seed"] for r in rows})
-    metrics = METRICS + tuple(k for k in PLANAR if all(k in r for r in rows))
+    metrics = METRICS + tuple(k for k in EXTRA if all(k in r for r in rows))
     per_seed = {}
     for seed in seeds:
         mine = [r for r in rows if r["seed"] == seed]
@@ -67,6 +69,7 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0], help="training seeds (default: the recipe's 0)")
     ap.add_argument("--config", type=Path, default=CONFIG, help="training config (default: the shipped recipe's)")
     ap.add_argument("--planar", action="store_true", help="also evaluate with the planar registration")
+    ap.add_argument("--yaw", action="store_true", help="also evaluate with the registration's heading")
     args = ap.parse_args()
     bags = sorted(p.parent for p in args.data.glob("*/metadata.yaml"))
     if len(bags) < 2:
@@ -82,9 +85,9 @@ def main() -> int:
                 cfg.seed = seed
                 start, ckpt = Path(tmp) / f"untrained_{seed}.pt", Path(tmp) / f"without_{held.name}_{seed}.pt"
                 save_untrained(cfg, start)
-                untrained = evaluate(start, held, planar=args.planar)
+                untrained = evaluate(start, held, planar=args.planar, yaw=args.yaw)
                 train([s for name, s in seqs.items() if name != held.name], cfg, ckpt)
-                metrics = evaluate(ckpt, held, planar=args.planar)
+                metrics = evaluate(ckpt, held, planar=args.planar, yaw=args.yaw)
                 rows.append({"seed": seed, "held_out": held.name, **metrics, "untrained": untrained})
                 report({"variant": f"seed {seed} {held.name}", **metrics})
                 report({"variant": "  its untrained start", **untrained})
