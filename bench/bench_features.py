@@ -112,14 +112,15 @@ def main() -> int:
         config.epochs, config.lr, config.patience, config.threads = args.epochs, args.lr, 2, args.threads
         prep = {seed: prepare_sequence(f"{args.scene}_{seed}", scans, config.network, gt=gt, teacher=True)
                 for seed, (scans, _, gt) in data.items()}
+        if args.seeds is None:  # one run, with the config's seed
+            results["models"][name] = train_and_measure(name, config, prep, data, args)
+            continue
         runs = {}
-        for train_seed in args.seeds if args.seeds is not None else [config.seed]:
+        for train_seed in args.seeds:
             config.seed = train_seed
-            tag = name if args.seeds is None else f"{name}_seed{train_seed}"
-            runs[train_seed] = train_and_measure(tag, config, prep, data, args)
-        results["models"][name] = runs if args.seeds is not None else runs[config.seed]
-        if args.seeds is not None:
-            results["models"][name + "_over_seeds"] = over_seeds(name, runs)
+            runs[train_seed] = train_and_measure(f"{name}_seed{train_seed}", config, prep, data, args)
+        results["models"][name] = runs
+        results["models"][name + "_over_seeds"] = over_seeds(name, runs)
     geo = {seed: odometry_metrics("geometric", data[seed][0], data[seed][2], None, True) for seed in args.test_seeds}
     results["geometric"] = {"per_seed": geo, "t_rel": float(np.mean([g["t_rel"] for g in geo.values()])),
                             "r_rel": float(np.mean([g["r_rel"] for g in geo.values()]))}

@@ -62,8 +62,10 @@ def evaluate(ckpt: Path, bag: Path, planar: bool = False, yaw: bool = False) -> 
         gt = Trajectory(*reader.odometry("/ground_truth/odom"))
     out = {}
     modes = [("network", False, False, "network"), ("refined", True, False, "network")]
-    modes += ([("planar", True, True, "network")] if planar else []) + ([("yaw", True, False, "registration")]
-                                                                         if yaw else [])
+    if planar:
+        modes.append(("planar", True, True, "network"))
+    if yaw:
+        modes.append(("yaw", True, False, "registration"))
     for name, refine, flat, heading in modes:
         odo = RadarOdometry(from_dict(OdometryConfig, {"model": {"path": str(ckpt), "refine": refine, "yaw": heading},
                                                        "registration": {"planar": flat}}))
@@ -76,10 +78,8 @@ def evaluate(ckpt: Path, bag: Path, planar: bool = False, yaw: bool = False) -> 
 def report(row: dict) -> None:
     print(f"{row['variant']:24s} network t_rel {row['network_t_rel']:.4f} r_rel {row['network_r_rel']:.4f} | "
           f"refined t_rel {row['refined_t_rel']:.4f} r_rel {row['refined_r_rel']:.4f}"
-          + (f" | planar t_rel {row['planar_t_rel']:.4f} r_rel {row['planar_r_rel']:.4f}" if "planar_t_rel" in row
-             else "")
-          + (f" | yaw t_rel {row['yaw_t_rel']:.4f} r_rel {row['yaw_r_rel']:.4f}" if "yaw_t_rel" in row else ""),
-          flush=True)
+          + "".join(f" | {mode} t_rel {row[f'{mode}_t_rel']:.4f} r_rel {row[f'{mode}_r_rel']:.4f}"
+                    for mode in ("planar", "yaw") if f"{mode}_t_rel" in row), flush=True)
 
 
 METRICS = ("network_t_rel", "network_r_rel", "refined_t_rel", "refined_r_rel")
