@@ -46,8 +46,8 @@ bench-soak: setup  # 10 minutes of 15 Hz x 5,000-point scans + 10 Hz images into
 bench-ablation: setup  # the loss ablation over three seeds (trains 21 networks, one epoch each: about 110 min)
 	$(ROSENV) && $(PY) bench/bench_loss_ablation.py --data $(DATA) --seeds 0 1 2
 
-bench-loo: setup  # the shipped training recipe, leave-one-out over the VoD bags (5 trainings: about 25 min)
-	$(ROSENV) && $(PY) bench/bench_odometry_loo.py --data $(DATA)
+bench-loo: setup  # the shipped training recipe, leave-one-out over the VoD bags (5 trainings: about 35 min)
+	$(ROSENV) && $(PY) bench/bench_odometry_loo.py --data $(DATA) --yaw
 
 FEATURES_ARGS = --seconds 20 --epochs 3 --train-seeds 0 1 2 --test-seeds 10 11 --threads 1 --seeds 0 1 2
 bench-features: setup  # feature vs xyz-only model vs geometric on held-out simulated drives, confidence AUROC, 3 training seeds each (about 60 min: the two models in parallel)

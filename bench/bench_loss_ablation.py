@@ -48,10 +48,12 @@ VARIANTS = {  # cumulative, as in the paper's table, plus the cluster cues switc
 
 
 def evaluate(ckpt: Path, bag: Path, planar: bool = False, yaw: bool = False) -> dict[str, float]:
-    """t_rel / r_rel on `bag` of the network alone ("network") and refined by the registration ("refined", the
-    default mode); with `planar`, also refined by the planar registration ("planar": the step's yaw from the
+    """t_rel / r_rel on `bag` of the network alone ("network") and refined by the registration keeping the
+    network's rotation ("refined", `model.yaw: network`: the default mode before 2026-12-25, and the mode of the
+    ablation tables); with `planar`, also refined by the planar registration ("planar": the step's yaw from the
     network, x, y from the registration, roll, pitch and height kept; `registration.planar`); with `yaw`, also
-    refined with the registration's heading under the network's tilt ("yaw": `model.yaw: registration`)."""
+    refined with the registration's heading under the network's tilt ("yaw": `model.yaw: registration`, the
+    default mode)."""
     from super4dr_core.eval.trajectory import evaluate_odometry
     from super4dr_core.io.bags import BagReader
     from super4dr_core.odometry import OdometryConfig, RadarOdometry

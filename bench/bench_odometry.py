@@ -1,9 +1,10 @@
 """Benchmark: our geometric odometry (6-DoF, and `registration.planar`: yaw and x, y steps, `geometric_planar`),
-the learned estimator (network step refined by the registration, keeping the network's rotation (`learned`, the
-default) or the registration's (`learned_reg`; `learned_reg_planar` with the planar registration), or the network's
-roll and pitch under the registration's heading (`learned_yaw`, `model.yaw: registration`), and the network
-alone) and KISS-ICP (Python API, frame-to-map, voxel 0.5 m, max range 100 m) on the same frames of every bag in a
-data folder, in one process. Prints a table and writes JSON.
+the learned estimator (network step refined by the registration, keeping the network's roll and pitch under the
+registration's heading (`learned`, the default, `model.yaw: registration`), the network's whole rotation
+(`learned_net_yaw`, `model.yaw: network`, the default before 2026-12-25) or the registration's (`learned_reg`;
+`learned_reg_planar` with the planar registration), and the network alone) and KISS-ICP (Python API,
+frame-to-map, voxel 0.5 m, max range 100 m) on the same frames of every bag in a data folder, in one process.
+Prints a table and writes JSON.
 
     python bench/bench_odometry.py --data ../shared/data/vod_radar_xyz [--model CKPT] [--out out/bench/odometry.json]
 
@@ -37,13 +38,14 @@ def find_bags(data: Path) -> list[Path]:
 
 
 def run_ours(scans, model: str = "", refine: bool = True, rotation: str = "network", planar: bool = False,
-             yaw: str = "network") -> tuple[np.ndarray, list[float]]:
+             yaw: str | None = None) -> tuple[np.ndarray, list[float]]:
+    """Poses and per-scan times of our estimator; yaw None: the config's default (`model.yaw`)."""
     from super4dr_core.config import from_dict
     from super4dr_core.odometry import OdometryConfig
     from super4dr_core.warmup import warm_up
 
     warm_up(["odometry"])
-    model_cfg = {"path": model, "refine": refine, "rotation": rotation, "yaw": yaw}
+    model_cfg = {"path": model, "refine": refine, "rotation": rotation} | ({} if yaw is None else {"yaw": yaw})
     odo = RadarOdometry(from_dict(OdometryConfig, {"model": model_cfg, "registration": {"planar": planar}}))
     poses, times = [], []
     for s in scans:
@@ -95,7 +97,7 @@ def main() -> int:
         methods["learned_reg"] = lambda scans: run_ours(scans, model, refine=True, rotation="registration")
         methods["learned_reg_planar"] = lambda scans: run_ours(scans, model, refine=True, rotation="registration",
                                                                planar=True)
-        methods["learned_yaw"] = lambda scans: run_ours(scans, model, refine=True, yaw="registration")
+        methods["learned_net_yaw"] = lambda scans: run_ours(scans, model, refine=True, yaw="network")
         methods["network"] = lambda scans: run_ours(scans, model, refine=False)
     methods["kiss"] = run_kiss  # last: its TBB worker threads outlive each call and would compete
     rows = [{"bag": name, "frames": len(scans)} for name, scans, _ in recordings]

@@ -1,7 +1,8 @@
 """Benchmark: leave-one-out estimate of the shipped training recipe on held-out data. For each VoD bag, a network
 is trained with the shipped checkpoint's config (train_vod_xyz.yaml, self-supervised, no labels) on the other
-bags and evaluated on the held-out one: t_rel / r_rel of the network alone and refined by the registration (the
-default mode), and their means over the folds. The shipped checkpoint itself saw all five bags; this is the
+bags and evaluated on the held-out one: t_rel / r_rel of the network alone and refined by the registration with
+the network's whole rotation (`model.yaw: network`, the default mode before 2026-12-25), and their means over the
+folds. The shipped checkpoint itself saw all five bags; this is the
 number to compare with the issue's held-out targets. With --seeds, the whole recipe (initialisation, batch order,
 augmentation) is run once per seed, and each fold's untrained network of that seed (its soft-ICP start) is
 evaluated too: the per-seed means, their spread over seeds, and the gain of training over its own start (trained
@@ -12,8 +13,8 @@ minus untrained, per seed) against that spread. Slow: about 5 x 4 min per seed o
 
 --planar also evaluates every network (trained and untrained) refined by the planar registration
 (`registration.planar`: the network's yaw, the registration's x, y), reported as planar_t_rel / planar_r_rel;
---yaw with the registration's heading under the network's tilt (`model.yaw: registration`), as yaw_t_rel /
-yaw_r_rel.
+--yaw with the registration's heading under the network's tilt (`model.yaw: registration`, the default mode), as
+yaw_t_rel / yaw_r_rel (`make bench-loo` passes it).
 """
 
 from __future__ import annotations

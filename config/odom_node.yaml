@@ -45,7 +45,7 @@ super4dr_odometry:
       refine: true                # the network's step guides the scan-to-map registration; false: network alone
       rotation: network           # refined: keep the network's rotation (translation from the registration) or registration
       tilt: network               # with rotation network: roll/pitch from the network (planar) or registration (slopes)
-      yaw: network                # with rotation network: the step's yaw from the network or the registration (its heading)
+      yaw: registration           # with rotation network: the step's yaw from the registration (its heading) or the network
       step_std: [0.05, 0.05, 0.05, 0.1, 0.1, 0.2]   # network alone: per-step std x y z (m) roll pitch yaw (deg)
       threads: 1                  # torch threads; one is fastest for a 256-point pair
     fields:

@@ -340,23 +340,30 @@ def test_trained_checkpoint_moved_from_its_initialisation_on_held_out_data(tiny_
 
 
 def test_learned_estimator_in_radar_odometry(tiny_checkpoint):
+    from super4dr_core.geometry import with_yaw_of
+
     tmp, _, _ = tiny_checkpoint
     scans, _ = simple_world.scans(30, seed=3)
-    for refine, rotation in ((True, "network"), (True, "registration"), (False, "network")):
-        model = {"path": str(tmp / "ckpt.pt"), "refine": refine, "rotation": rotation}
+    # (refine, rotation, yaw); the default: refined, the network's roll and pitch under the registration's heading
+    for refine, rotation, yaw in ((True, "network", "registration"), (True, "network", "network"),
+                                  (True, "registration", "network"), (False, "network", "registration")):
+        model = {"path": str(tmp / "ckpt.pt"), "refine": refine, "rotation": rotation, "yaw": yaw}
         odo = RadarOdometry(from_dict(OdometryConfig, {"model": model}))
-        poses, statuses, rotation_gaps = [], set(), []
+        poses, statuses, rotation_gaps, tilt_gaps = [], set(), [], []
         for s in scans:
             poses.append(odo.register_scan(s))
             statuses.add(odo.last_step.status)
-            if len(poses) > 1:  # the step's rotation against the network's
-                step = np.linalg.inv(poses[-2]) @ poses[-1]
-                rotation_gaps.append(np.abs(step[:3, :3] - odo.learned._last[:3, :3]).max())
+            if len(poses) > 1:  # the step's rotation against the network's, whole and its tilt
+                step, net = (np.linalg.inv(poses[-2]) @ poses[-1])[:3, :3], odo.learned._last[:3, :3]
+                rotation_gaps.append(np.abs(step - net).max())
+                tilt_gaps.append(np.abs(with_yaw_of(step, net) - net).max())
         statuses.discard("initialized")
         assert np.isfinite(np.asarray(poses)).all()
         assert statuses == ({"registered"} if refine else {"learned"})
-        if rotation == "network":  # refined or not, the rotation is the network's (model.tilt: network)
+        if rotation == "network" and (yaw == "network" or not refine):  # the whole rotation is the network's
             assert max(rotation_gaps) < 1e-6
+        elif rotation == "network":  # the registration moved the heading only (model.tilt: network)
+            assert max(rotation_gaps) > 1e-4 and max(tilt_gaps) < 1e-6
         else:  # the registration moved it
             assert max(rotation_gaps) > 1e-4
     odo.reset()
@@ -390,7 +397,7 @@ def test_refined_learned_mode_takes_its_tilt_from_the_registration(tmp_path):
 
     true_pitch = np.array([pitch_deg(T) for T in truth])
     errors = {}
-    learned = {"model": {"path": str(tmp_path / "untrained.pt"), "tilt": "registration"}}
+    learned = {"model": {"path": str(tmp_path / "untrained.pt"), "tilt": "registration", "yaw": "network"}}
     # the geometric estimator from the same constant-velocity tilt the stand-in keeps (its default level guess:
     # 0.64 deg here, the stand-in 1.19, the geometric one without the level guess 0.98)
     for name, config in (("learned", learned), ("geometric", {"registration": {"level_guess": False}})):
@@ -520,7 +527,7 @@ def test_training_and_inference_with_a_submap_target(tmp_path):
 def test_shipped_checkpoint_tracks_a_real_vod_sequence(vod_bag):
     """The shipped checkpoint (trained self-supervised on the five shared VoD bags) loads weights_only with the
     network of its training config, and tracks a real VoD sequence with the accuracy of the model card, alone and
-    refined (delft_23: t_rel 0.027 / 0.029 m/m, r_rel 0.037 / 0.038 deg/m; KISS-ICP there: 0.028 / 0.040)."""
+    refined (delft_23: t_rel 0.027 / 0.028 m/m, r_rel 0.037 / 0.028 deg/m; KISS-ICP there: 0.028 / 0.040)."""
     from pathlib import Path
 
     import super4dr_core.odometry as odometry_pkg
@@ -535,7 +542,8 @@ def test_shipped_checkpoint_tracks_a_real_vod_sequence(vod_bag):
     with BagReader(vod_bag) as bag:
         scans = list(bag.radar_scans("/radar/points"))
         gt = Trajectory(*bag.odometry("/ground_truth/odom"))
-    # network alone (measured 0.0265 / 0.0373) and refined by the registration (default, 0.0291 / 0.0378)
+    # network alone (measured 0.0265 / 0.0373) and refined by the registration (default, its heading: 0.0283 /
+    # 0.0278; with the network's, `model.yaw: network`, 0.0291 / 0.0378)
     for refine, limits in ((False, (0.04, 0.06)), (True, (0.035, 0.05))):
         odo = RadarOdometry(from_dict(OdometryConfig, {"model": {"path": str(models / "vod_xyz.pt"),
                                                                  "refine": refine}}))
@@ -567,7 +575,7 @@ def test_on_hills_the_registration_tilt_tracks_pitch_and_the_default_keeps_its_f
     assert np.ptp(true_pitch) > 8.0
     result = {}
     for name, cfg in (("geometric", {}), ("default", {"model": {"path": model}}),
-                      ("registration", {"model": {"path": model, "tilt": "registration"}})):
+                      ("registration", {"model": {"path": model, "tilt": "registration", "yaw": "network"}})):
         odo = RadarOdometry(from_dict(OdometryConfig, cfg))
         poses = [odo.register_scan(s) for s in scans]
         m = evaluate_odometry(gt, Trajectory(gt.stamps_ns, np.stack(poses)))

@@ -118,7 +118,8 @@ class ModelConfig:
     """The learned estimator: a checkpoint of `super4dr train` (empty: none). `refine`: the network's step is the
     motion guess of the scan-to-map registration (which then runs as usual); off: the network's poses alone.
     `rotation` (refined mode): whose rotation the step keeps, the network's (translation from the registration:
-    measured best, the network drifts half as much in rotation) or the registration's."""
+    measured best, the network drifts half as much in rotation; by default its roll and pitch under the
+    registration's heading, `tilt` and `yaw`) or the registration's."""
 
     path: str = ""  # checkpoint of `super4dr train` (empty: the geometric estimator)
     refine: bool = True  # the network's step refined by the scan-to-map registration (off: the network alone)
@@ -127,9 +128,10 @@ class ModelConfig:
     # registration's (tracks slopes; on the shared VoD bags it doubles r_rel, 0.034 -> 0.070 deg/m: the
     # registration's tilt drifts under a radar's narrow elevation)
     tilt: Literal["network", "registration"] = "network"
-    # with rotation "network": the yaw of a step, the network's or the registration's (solved from the network's
-    # guess; with tilt "network", the network's roll and pitch under the registration's heading)
-    yaw: Literal["network", "registration"] = "network"
+    # with rotation "network": the yaw of a step, the registration's (solved from the network's guess; with tilt
+    # "network", the network's roll and pitch under the registration's heading: held out on the VoD bags, r_rel
+    # 0.034 -> 0.031 deg/m over three training seeds, docs/odometry.md) or the network's
+    yaw: Literal["network", "registration"] = "registration"
     threads: int = bounded(1, 0)  # torch threads at inference: one is fastest for a 256-point pair (0: torch's default)
     # per-step uncertainty of the network alone (`refine: false`), std of x y z (m) roll pitch yaw (deg): the pose
     # covariance grows by it at every scan
