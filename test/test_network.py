@@ -554,10 +554,11 @@ def test_shipped_checkpoint_tracks_a_real_vod_sequence(vod_bag):
 
 def test_on_hills_the_registration_tilt_tracks_pitch_and_the_default_keeps_its_first(tmp_path):
     """Simulated rolling hills of 8 % grade (`simple_world`, max_grade 0.08: +-4.6 deg of pitch, 4 m of height):
-    with the shipped checkpoint, `model.tilt: registration` follows the pitch (measured max error 1.0 deg, t_rel
-    0.004) like the geometric estimator (2.1 deg, 0.005 with its level guess; 1.4 deg, 0.003 without); the default
-    `tilt: network` keeps the first tilt (4.5 deg, t_rel 0.046): the cost of its better rotation on the flat VoD
-    bags, measured and kept as an option."""
+    with the shipped checkpoint, `model.tilt: registration` follows the pitch (measured 2026-12-25: max error 0.6
+    deg, t_rel 0.002) like the geometric estimator (earlier: 2.1 deg, 0.005 with its level guess; 1.4 deg, 0.003
+    without); the default `tilt: network` keeps the first tilt (4.5 deg, t_rel 0.031 under the registration's
+    heading, 0.040 under the network's): the cost of its better rotation on the flat VoD bags, measured and kept
+    as an option."""
     from pathlib import Path
 
     import super4dr_core.odometry as odometry_pkg
