@@ -1,7 +1,7 @@
 """Soak benchmark: odom_node and map_optimizer_node fed for minutes with dense radar scans and camera images.
 
     python bench/bench_soak.py [--minutes 10] [--points 5000] [--rate 15] [--image-rate 10] [--mode geometric|learned]
-                               [--spool-max-mb 200] [--live] [--out out/bench/soak_<mode>.json]
+                               [--spool-max-mb 200] [--live] [--param NAME:=VALUE] [--out out/bench/soak_<mode>.json]
 
 The scans and images come from a simulated street long enough that the drive never passes the same place twice
 (about 7.5 m/s: 4.5 km in 10 minutes), so both the odometry's maps and the spool must evict. They are simulated
@@ -200,7 +200,8 @@ def soak(args: argparse.Namespace) -> dict:
     extrinsics.write_text(extrinsics_params(sim))
     model = ["-p", f"model.path:={args.model}"] if args.mode == "learned" else []
     odom_cmd = [str(bindir / "odom_node"), "--ros-args", "--params-file", str(extrinsics), *model,
-                "-p", "input.qos:=reliable", "-p", f"output.dir:={work / 'odom'}"]
+                "-p", "input.qos:=reliable", "-p", f"output.dir:={work / 'odom'}",
+                *[a for p in args.param for a in ("-p", p)]]
     map_cmd = [str(bindir / "map_optimizer_node"), "--ros-args", "--params-file", str(extrinsics),
                "-p", "input.qos:=reliable", "-p", f"spool_dir:={work / 'spool'}",
                "-p", f"spool_max_bytes:={int(args.spool_max_mb * 1e6)}", "-p", f"output_dir:={work / 'maps'}"]
@@ -367,6 +368,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--model", default=str(SHIPPED), help="checkpoint of the learned mode")
     ap.add_argument("--spool-max-mb", type=float, default=200.0, help="the map optimizer's spool bound")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--param", action="append", default=[], metavar="NAME:=VALUE",
+                    help="another odom_node parameter (repeatable), e.g. registration.local_map_points:=0")
     ap.add_argument("--live", action="store_true", help="simulate while publishing (beside the nodes)")
     ap.add_argument("--out", type=Path, default=None, help="JSON (default out/bench/soak_<mode>.json)")
     args = ap.parse_args(argv)

@@ -20,6 +20,7 @@ super4dr_odometry:
       min_motion_m: 0.1
       threshold_sigmas: 2.0       # threshold = this x RMS motion-model deviation (leave-one-out choice on VoD)
       local_map_scans: 150        # the local map: the last N registered scans
+      local_map_points: 80000     # ... and at most this many points, the oldest scans leaving first (0: no bound)
       min_correspondences: 8
       max_rotation_deviation_deg: 10.0  # a result rotated further from the guess is rejected (a flip)
       motion_prior_std: [1.0, 1.0, 0.03, 0.3, 0.3, 3.0]  # x y z m, roll pitch yaw deg per scan; [] = off

@@ -128,3 +128,26 @@ def test_local_map_window_is_the_last_scans_in_order(vod_bag):
     assert len(buffers) > 2  # it compacted several times
     local_map.clear()
     assert len(local_map) == 0 and local_map.points.shape == (0, 3)
+
+
+def test_local_map_point_bound_drops_the_oldest_scans(vod_bag):
+    """With max_points the window is the longest run of the newest scans (at most max_scans) that fits in the
+    bound, on real VoD scans of varying size; a scan larger than the bound is kept alone."""
+    from super4dr_core.io.bags import BagReader
+    from super4dr_core.odometry.geometric import LocalMap
+
+    with BagReader(vod_bag) as bag:
+        scans = [s.xyz.astype(np.float64) for _, s in zip(range(80), bag.radar_scans("/radar/points"))]
+    bound = 3000
+    local_map = LocalMap(25, max_points=bound)
+    for k, xyz in enumerate(scans):
+        local_map.add(xyz)
+        first = k  # the oldest scan that still fits with the newer ones
+        while first > max(0, k - 24) and sum(len(s) for s in scans[first - 1:k + 1]) <= bound:
+            first -= 1
+        np.testing.assert_array_equal(local_map.points, np.concatenate(scans[first:k + 1]))
+        assert len(local_map.points) <= bound and len(local_map) == k + 1 - first
+    assert len(local_map) < 25  # the bound, not the scan count, set the window
+    big = np.zeros((bound + 1, 3))
+    local_map.add(big)
+    assert len(local_map) == 1 and len(local_map.points) == bound + 1

@@ -53,6 +53,10 @@ class RegistrationConfig:
     min_motion_m: float = bounded(0.1, 0.0)  # steps shorter than this do not update the adaptive threshold (m)
     threshold_sigmas: float = bounded(2.0, 0.0)  # adaptive threshold: this many RMS deviations of the motion model
     local_map_scans: int = bounded(150, 1)  # the local map registered against: the last this many scans
+    # ... and at most this many points (the oldest scans leave first; 0: no bound). VoD's windows stay below it
+    # (54,785 points at most); dense radars (scans budgeted to 1,000 points) keep about 80 scans: the search and
+    # its grid cost less, and the simulated street's accuracy is unchanged (docs/odometry.md)
+    local_map_points: int = bounded(80_000, 0)
     min_correspondences: int = bounded(8, 3)  # fewer matches: the registration failed (pose from the motion model)
     # a result rotated further than this from the motion-model guess is a failed registration (a flip)
     max_rotation_deviation_deg: float = bounded(10.0, 0.0, 180.0)

@@ -121,7 +121,8 @@ class RadarOdometry:
         """Make `sensor`'s state the current one."""
         if sensor not in self._sensors:
             cfg = self.config
-            self._sensors[sensor] = _SensorState(LocalMap(cfg.registration.local_map_scans),
+            self._sensors[sensor] = _SensorState(LocalMap(cfg.registration.local_map_scans,
+                                                          cfg.registration.local_map_points),
                                                  AdaptiveThreshold(cfg.registration),
                                                  PointBudget(cfg.preprocess.max_points))
         self._sensor = self._sensors[sensor]

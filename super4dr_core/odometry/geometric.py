@@ -204,7 +204,9 @@ class AdaptiveThreshold:
 
 
 class LocalMap:
-    """The last `max_scans` registered scans in the odom frame, searchable by fixed-radius nearest neighbour.
+    """The last `max_scans` registered scans in the odom frame, searchable by fixed-radius nearest neighbour; with
+    `max_points` > 0 the oldest scans also leave while the window holds more points than that (the newest scan
+    always stays): dense radars get a shorter window of the same density, and the search and grid costs a bound.
 
     The points are kept in one buffer, the window a contiguous slice of it in scan order: a scan is copied in once
     (no concatenation of the window per scan: 0.8 ms at 120k points), the oldest leave by moving the slice's start,
@@ -215,8 +217,9 @@ class LocalMap:
     scan; `grid()` only waits for it if it has not finished. The result is the same grid either way.
     """
 
-    def __init__(self, max_scans: int) -> None:
+    def __init__(self, max_scans: int, max_points: int = 0) -> None:
         self.max_scans = int(max_scans)
+        self.max_points = int(max_points)
         self._sizes: deque[int] = deque()  # points of each scan in the window, oldest first
         self._buffer = np.zeros((0, 3))
         self._start = self._end = 0  # the window: _buffer[_start:_end]
@@ -240,6 +243,9 @@ class LocalMap:
         # its end, a compaction into a new buffer)
         if len(self._sizes) == self.max_scans:
             self._start += self._sizes.popleft()
+        if self.max_points:  # the oldest leave until the new scan fits in the point bound (or the window is empty)
+            while self._sizes and self._end - self._start + len(pts) > self.max_points:
+                self._start += self._sizes.popleft()
         if self._end + len(pts) > len(self._buffer):  # compact into a new buffer with room for twice the window
             live = self._buffer[self._start:self._end]
             buffer = np.empty((max(2 * (len(live) + len(pts)), 1024), 3))
