@@ -190,6 +190,32 @@ def test_point_features_flag_movers_by_their_doppler_residual():
     assert np.abs(p.features[:, 0] - feats[p.index, 0]).max() < 0.05
 
 
+def test_untrained_feature_model_trusts_movers_less_and_its_doppler_prior_learns():
+    """With point features the untrained confidence already ranks static points above movers by their Doppler
+    residual (a prior like the geometric mover check), and the prior's sigma gets a gradient from L_cd."""
+    from sklearn.metrics import roc_auc_score
+
+    from super4dr_core.odometry.losses import LossConfig, SelfSupervisedObjective
+
+    torch.manual_seed(0)
+    cfg = NetworkConfig(use_features=True)
+    net = RadarOdometryNet(cfg)
+    scans, _ = simple_world.scans(2, seed=2, with_rrv=True, movers=30)
+    rng = np.random.default_rng(0)
+    tgt, src = (prepare_scan(s.xyz, s.rrv, None, cfg, rng) for s in scans)
+    mover = src.index >= len(scans[1].xyz) - 30  # the last 30 points of each scan are the movers
+    assert 5 < mover.sum() < len(mover)
+    out = net(batch_scans([src]), batch_scans([tgt]))
+    w = out.confidence[0].detach().numpy()
+    assert roc_auc_score(~mover, w) > 0.9
+    loss, _ = SelfSupervisedObjective(LossConfig(cd=True, co=False, tg=False, ga=False, fc=False, cm=False)).pair(
+        out.R, out.t, *(torch.as_tensor(x)[None] for x in (src.xyz, tgt.xyz)), out.features_source,
+        out.features_target, torch.as_tensor(src.labels)[None], torch.as_tensor(tgt.labels)[None], None)
+    loss.backward()
+    assert net.log_sigma_doppler.grad is not None and float(net.log_sigma_doppler.grad.abs()) > 0
+    assert RadarOdometryNet(NetworkConfig()).log_sigma_doppler is None  # xyz-only models: no such parameter
+
+
 def test_planar_kabsch_and_its_gradient():
     from super4dr_core.odometry.kabsch import planar_kabsch
 

@@ -6,7 +6,8 @@ each with features and DBSCAN cluster labels (`prepare_scan`). Point-cluster fea
 of F and of the coordinates, two 1x1 convolutions, redistributed to the points: H); a cluster-aware cost volume
 (Eq. 4: MLP(f_i, f_j, h_i, h_j, x_i - x_j) over the target neighbours of each source point, then aggregated over
 the source patch, PointPWC-Net style: M). Ego-motion decoder: max-pooled global motion feature and a GRU cell
-over time, per-point confidence W = softmax(Conv(F, M, GRU state)) (Eq. 5).
+over time, per-point confidence W = softmax(Conv(F, M, GRU state)) (Eq. 5), plus priors on the distance to the
+target and, with point features, on the Doppler residual.
 
 Beyond the paper, the pose comes from correspondences rather than from regression alone: starting from a motion
 prior (constant velocity), the source is warped, each point soft-matched among its target neighbours by the cost
@@ -34,6 +35,7 @@ from super4dr_core.odometry.kabsch import planar_kabsch, transform, weighted_kab
 from super4dr_core.odometry.scans import PreparedScan
 
 INIT_SCALE = 0.1  # the learned logit terms' last layers at a tenth of PyTorch's default initialisation
+DOPPLER_SIGMA = 0.25  # the Doppler prior's initial sigma, in the residual feature's units (2 m/s): 0.5 m/s
 
 __all__ = ["RadarOdometryNet", "batch_scans", "gather_encodings", "quat_to_rotmat"]
 
@@ -223,6 +225,13 @@ class RadarOdometryNet(nn.Module):
         # RCS) where the scans have them: cues the registration does not use
         self.confidence = mlp([c_feat + c.feature_dim + 2 * c_motion, w, 1], last_act=False)
         self.log_sigma_confidence = nn.Parameter(torch.tensor(float(np.log(0.5))))
+        # with point features, a second prior: a point whose radial velocity disagrees with the scan's ego velocity
+        # (its Doppler residual, the first feature: movers, ghosts) starts with a low confidence, like the geometric
+        # estimator's Doppler mover check; sigma learned. Without it the trained confidence ranked RadarScenes'
+        # road users above the static points (AUROC 0.23-0.55) although the residual alone separates them at
+        # 0.90-0.99 (docs/odometry.md)
+        self.register_parameter("log_sigma_doppler", nn.Parameter(torch.tensor(float(np.log(DOPPLER_SIGMA))))
+                                if c.use_features else None)
         self.rot_head = mlp([2 * c_motion, w, 4], last_act=False)
         self.trans_head = mlp([2 * c_motion, w, 3], last_act=False)
         with torch.no_grad():
@@ -286,12 +295,14 @@ class RadarOdometryNet(nn.Module):
         ft, ht = target_encoding if target_encoding is not None else self.encode(xt, ft_in, lt)[:2]
         state = hidden.unsqueeze(1).expand(-1, xs.shape[1], -1)
         projected = self.cost.project(fs, hs, ft, ht)
+        doppler_logit = 0.0 if self.log_sigma_doppler is None else \
+            -fs_in[..., 0].square() / (2 * torch.exp(2 * self.log_sigma_doppler))
         for _ in range(max(c.iterations, 1)):
             moved = transform(R, t, xs)
             motion, logits, neighbours, d2 = self.cost(moved, xt, projected, patch)
             # Eq. 5 with the GRU state of the sequence as context, plus a prior that starts the confidence like a
             # trimmed ICP (far from any target point: low)
-            prior_logit = -d2 / (2 * torch.exp(2 * self.log_sigma_confidence))
+            prior_logit = -d2 / (2 * torch.exp(2 * self.log_sigma_confidence)) + doppler_logit
             logit_w = self.confidence(torch.cat([fs, fs_in, motion, state], -1)).squeeze(-1)
             weights = torch.softmax(logit_w + prior_logit, dim=1)
             if c.iterations == 0:
