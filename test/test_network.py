@@ -190,6 +190,19 @@ def test_point_features_flag_movers_by_their_doppler_residual():
     assert np.abs(p.features[:, 0] - feats[p.index, 0]).max() < 0.05
 
 
+def test_doppler_residual_against_a_given_velocity_when_movers_outvote_the_scene():
+    """A scan where oncoming traffic outnumbers the static points: the scan's own RANSAC takes the traffic for the
+    scene (static residuals large), the given (e.g. the estimator's guarded) ego velocity does not."""
+    from super4dr_core.odometry.scans import point_features
+
+    scans, _ = simple_world.scans(1, seed=4, points=100, with_rrv=True, movers=200)
+    s = scans[0]
+    static, movers = slice(0, len(s.xyz) - 200), slice(len(s.xyz) - 200, None)
+    own = np.abs(point_features(s.xyz, s.rrv, None)[:, 0])
+    assert np.median(own[static]) > 1.0 and np.median(own[movers]) < 0.1  # locked onto the traffic
+    given = np.abs(point_features(s.xyz, s.rrv, None, velocity_mps=np.array([8.0, 0.0, 0.0]))[:, 0])
+    assert np.median(given[static]) < 0.1 and given[movers].min() > 1.0
+
 def test_untrained_feature_model_trusts_movers_less_and_its_doppler_prior_learns():
     """With point features the untrained confidence already ranks static points above movers by their Doppler
     residual (a prior like the geometric mover check), and the prior's sigma gets a gradient from L_cd."""
@@ -610,3 +623,27 @@ def test_on_hills_the_registration_tilt_tracks_pitch_and_the_default_keeps_its_f
     assert result["registration"][0] < 2.0 and result["geometric"][0] < 2.5, result
     assert result["registration"][1] < 0.01 and result["geometric"][1] < 0.01, result
     assert result["default"][0] > 3.5, result  # frozen: it errs by the hill's pitch
+
+
+def test_learned_estimator_gives_the_network_its_guarded_doppler_velocity(tmp_path, monkeypatch):
+    """With Doppler the estimator hands the network the ego velocity it accepted (or, when its guard rejected a
+    scan's, the last accepted one) for the Doppler residual feature, not a second per-scan estimate."""
+    from super4dr_core.odometry.learned import LearnedMotion
+
+    save_untrained(from_dict(TrainConfig, {"network": {"n_points": 64, "width": 8, "use_features": True}}),
+                   tmp_path / "features.pt")
+    given = []
+    step = LearnedMotion.step
+
+    def spy(self, scan, prior=None, velocity_mps=None):
+        given.append(None if velocity_mps is None else np.array(velocity_mps))
+        return step(self, scan, prior, velocity_mps)
+
+    monkeypatch.setattr(LearnedMotion, "step", spy)
+    odo = RadarOdometry(from_dict(OdometryConfig, {"model": {"path": str(tmp_path / "features.pt")}}))
+    scans, _ = simple_world.scans(8, seed=1, with_rrv=True, movers=10)
+    for s in scans:
+        odo.register_scan(s)
+        assert given[-1] is not None
+        np.testing.assert_allclose(given[-1], odo.last_step.ego_velocity.velocity_mps)
+        assert np.abs(given[-1] - [8.0, 0.0, 0.0]).max() < 0.2  # the platform's 8 m/s forward

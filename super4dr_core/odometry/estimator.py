@@ -280,7 +280,7 @@ class RadarOdometry:
         self._use_sensor(sensor)
         keep = preprocess_mask(scan.xyz, cfg.preprocess)
         xyz = scan.xyz[keep].astype(np.float64)
-        ego = None
+        ego = reference = None
         delta_pred, dt = self._predict(scan.stamp_ns)
         if cfg.doppler.enabled and scan.rrv is not None and len(xyz) >= 3:
             rrv = scan.rrv[keep]
@@ -303,7 +303,9 @@ class RadarOdometry:
             # dense scans are thinned for it like the registration's input (its DBSCAN took 37 ms on 5,000
             # points; the network samples 256 of them anyway); scans within the budget pass unchanged
             net_scan = scan.select(self.net_budget(scan.xyz))
-            delta_pred = self.learned.step(net_scan, delta_pred if self.poses else None)  # identity for the first
+            # its Doppler features against the guarded velocity (a large mover can outvote one scan's RANSAC)
+            delta_pred = self.learned.step(net_scan, delta_pred if self.poses else None,  # identity for the first
+                                           velocity_mps=reference)
         if ego is not None and ego.valid and dt > 0:
             delta_pred[:3, 3] = ego.velocity_mps * dt
         T_pred = self.last_pose @ delta_pred

@@ -51,11 +51,13 @@ class LearnedMotion:
         self._rng = np.random.default_rng(0)
         self.last_confidence: np.ndarray | None = None
 
-    def step(self, scan: RadarScan, prior: np.ndarray | None = None) -> np.ndarray:
+    def step(self, scan: RadarScan, prior: np.ndarray | None = None, velocity_mps: np.ndarray | None = None
+             ) -> np.ndarray:
         """T_prev_curr (4, 4) from the previous scan to this one, starting from `prior` (a motion guess, e.g.
         constant velocity; None: the network's last step); identity for the first. The target is built from
-        the last scans posed by the network's own steps."""
-        cur = prepare_scan(scan.xyz, scan.rrv, scan.rcs, self.net.config, self._rng, scan.stamp_ns)
+        the last scans posed by the network's own steps. `velocity_mps`: the sensor's ego velocity, when known,
+        for the Doppler residual feature (otherwise estimated from this scan alone)."""
+        cur = prepare_scan(scan.xyz, scan.rrv, scan.rcs, self.net.config, self._rng, scan.stamp_ns, velocity_mps)
         return self.step_prepared(cur, prior)
 
     def step_prepared(self, cur, prior: np.ndarray | None = None) -> np.ndarray:

@@ -97,27 +97,32 @@ def dbscan_labels(xyz: np.ndarray, eps: float, min_samples: int, backend: str = 
     return labels
 
 
-def point_features(xyz: np.ndarray, rrv: np.ndarray | None, rcs: np.ndarray | None) -> np.ndarray:
+def point_features(xyz: np.ndarray, rrv: np.ndarray | None, rcs: np.ndarray | None,
+                   velocity_mps: np.ndarray | None = None) -> np.ndarray:
     """(N, 2) features of the points no registration uses: each point's Doppler residual against the scan's ego
-    velocity (RANSAC over the scan: a static point's radial velocity is -u . v; movers, ghosts and clutter
-    deviate), in units of 2 m/s and clipped to +-5, and RCS in units of 20 dBsm. Missing fields, or a scan whose ego
-    velocity cannot be estimated, give zeros."""
+    velocity (`velocity_mps`, the sensor's, when known, e.g. the estimator's guarded one; otherwise RANSAC over the
+    scan: a static point's radial velocity is -u . v; movers, ghosts and clutter deviate), in units of 2 m/s and
+    clipped to +-5, and RCS in units of 20 dBsm. Missing fields, or a scan whose ego velocity cannot be estimated,
+    give zeros."""
     n = len(xyz)
     residual = np.zeros(n)
     if rrv is not None and n >= 3:
         rrv = np.asarray(rrv, np.float64)
-        ego = estimate_ego_velocity(xyz, rrv)
-        if ego.valid:
+        if velocity_mps is None:
+            ego = estimate_ego_velocity(xyz, rrv)
+            velocity_mps = ego.velocity_mps if ego.valid else None
+        if velocity_mps is not None:
             u = xyz / np.maximum(np.linalg.norm(xyz, axis=1, keepdims=True), 1e-6)
-            residual = rrv + u @ ego.velocity_mps
+            residual = rrv + u @ np.asarray(velocity_mps, np.float64)
     power = np.zeros(n) if rcs is None else np.asarray(rcs, np.float64)
     return np.stack([np.clip(residual * 0.5, -5.0, 5.0), power * 0.05], 1)
 
 
 def prepare_scan(xyz: np.ndarray, rrv: np.ndarray | None, rcs: np.ndarray | None, config: NetworkConfig,
-                 rng: np.random.Generator, stamp_ns: int = 0) -> PreparedScan:
+                 rng: np.random.Generator, stamp_ns: int = 0, velocity_mps: np.ndarray | None = None
+                 ) -> PreparedScan:
     """Height filter, DBSCAN cluster labels on the raw points, FPS to config.n_points; with
-    `config.use_features`, `point_features` (Doppler residual, RCS)."""
+    `config.use_features`, `point_features` (Doppler residual against `velocity_mps` when given, RCS)."""
     keep = (xyz[:, 2] >= config.min_height_m) & (xyz[:, 2] <= config.max_height_m)
     pts = np.asarray(xyz[keep], dtype=np.float64)
     kept = np.flatnonzero(keep)
@@ -125,7 +130,8 @@ def prepare_scan(xyz: np.ndarray, rrv: np.ndarray | None, rcs: np.ndarray | None
         pts, kept = np.zeros((1, 3)), np.zeros(1, np.int64)
     if config.use_features:
         feats = point_features(pts, None if rrv is None else np.asarray(rrv)[kept],
-                               None if rcs is None else np.asarray(rcs)[kept]) if keep.any() else np.zeros((1, 2))
+                               None if rcs is None else np.asarray(rcs)[kept], velocity_mps) \
+            if keep.any() else np.zeros((1, 2))
     else:
         feats = np.zeros((len(pts), 0))
     labels = dbscan_labels(pts, config.dbscan_eps_m, config.dbscan_min_samples)
