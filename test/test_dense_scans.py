@@ -89,7 +89,7 @@ def test_the_network_gets_dense_scans_thinned_to_the_budget():
     odo = RadarOdometry(from_dict(OdometryConfig, {"model": {"path": str(ckpt)}, "preprocess": {"max_points": 400}}))
     seen: list[int] = []
     step = odo.learned.step
-    odo.learned.step = lambda scan, guess: (seen.append(len(scan)), step(scan, guess))[1]
+    odo.learned.step = lambda scan, guess, **kw: (seen.append(len(scan)), step(scan, guess, **kw))[1]
     scans, _ = simple_world.scans(4, seed=0)
     for s in scans:
         odo.register_scan(s)

@@ -425,7 +425,7 @@ def test_refined_learned_mode_takes_its_tilt_from_the_registration(tmp_path):
     class TrueHeading:
         k = 0
 
-        def step(self, scan, prior):
+        def step(self, scan, prior, velocity_mps=None):
             step = prior.copy() if prior is not None else np.eye(4)
             step[:3, :3] = with_yaw_of(step[:3, :3], steps[self.k][:3, :3])
             self.k += 1
@@ -459,7 +459,7 @@ def test_refined_learned_mode_takes_its_yaw_from_the_registration(tmp_path):
     tilt = Rotation.from_euler("y", 0.05, degrees=True).as_matrix()  # the stand-in's own pitch, per step
 
     class BiasedHeading:
-        def step(self, scan, prior):
+        def step(self, scan, prior, velocity_mps=None):
             step = prior.copy() if prior is not None else np.eye(4)
             if prior is not None:  # its heading: the guess's planar rotation, 0.3 deg too far; its own tilt
                 yaw = Rotation.from_matrix(prior[:3, :3]).as_euler("ZYX")[0]
