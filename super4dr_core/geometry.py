@@ -83,7 +83,7 @@ def adjoint(T: np.ndarray) -> np.ndarray:
 def with_yaw_of(R_tilt: np.ndarray, R_yaw: np.ndarray) -> np.ndarray:
     """The rotation with the yaw (about z) of R_yaw and the pitch and roll of R_tilt (ZYX Euler angles): e.g. a
     planar estimator's heading change combined with a 3-D registration's tilt. R_tilt turned about z by the
-    difference of the two ZYX yaws (away from a pitch of +-90 deg; a tenth of the time of scipy's Euler round trip,
+    difference of the two ZYX yaws (away from a pitch of +-90 deg; a fiftieth of the time of scipy's Euler round trip,
     once per learned scan)."""
     dz = np.arctan2(R_yaw[1, 0], R_yaw[0, 0]) - np.arctan2(R_tilt[1, 0], R_tilt[0, 0])
     c, s = np.cos(dz), np.sin(dz)

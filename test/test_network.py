@@ -203,6 +203,7 @@ def test_doppler_residual_against_a_given_velocity_when_movers_outvote_the_scene
     given = np.abs(point_features(s.xyz, s.rrv, None, velocity_mps=np.array([8.0, 0.0, 0.0]))[:, 0])
     assert np.median(given[static]) < 0.1 and given[movers].min() > 1.0
 
+
 def test_untrained_feature_model_trusts_movers_less_and_its_doppler_prior_learns():
     """With point features the untrained confidence already ranks static points above movers by their Doppler
     residual (a prior like the geometric mover check), and the prior's sigma gets a gradient from L_cd."""

@@ -241,11 +241,10 @@ class LocalMap:
         pts = np.asarray(points_odom, dtype=np.float64).reshape(-1, 3)
         # a background build may still read the window: nothing below writes into it (the new scan goes after
         # its end, a compaction into a new buffer)
-        if len(self._sizes) == self.max_scans:
+        # the oldest leave until the new scan fits in both bounds (or the window is empty)
+        while self._sizes and (len(self._sizes) >= self.max_scans
+                               or (self.max_points and self._end - self._start + len(pts) > self.max_points)):
             self._start += self._sizes.popleft()
-        if self.max_points:  # the oldest leave until the new scan fits in the point bound (or the window is empty)
-            while self._sizes and self._end - self._start + len(pts) > self.max_points:
-                self._start += self._sizes.popleft()
         if self._end + len(pts) > len(self._buffer):  # compact into a new buffer with room for twice the window
             live = self._buffer[self._start:self._end]
             buffer = np.empty((max(2 * (len(live) + len(pts)), 1024), 3))
