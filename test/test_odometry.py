@@ -135,11 +135,12 @@ def test_reset_clears_state():
 
 
 def test_planar_registration_holds_the_height_where_the_6dof_one_drifts():
-    """Simulated street (level ground), 15 s, seed 0: the 6-DoF registration's height drifts metres (the radar's
-    narrow elevation leaves the pitch drifting, the height follows it): 10.8 m at most without the motion prior, 7.2 m
-    with it (on 2026-12-17's machine; 6.7 and 0.97 m on an earlier one: the 6-DoF drift is chaotic, which is why the
-    prior's effect is not asserted here); the planar registration (yaw and x, y per step) holds it within 0.44 m
-    (0.15 m on seed 1)."""
+    """Simulated street (level ground), 15 s, seed 0: the 6-DoF registration from the constant-velocity guess (no
+    level guess, no motion prior) lets its height drift metres (the radar's narrow elevation leaves the pitch
+    drifting, the height follows it): 10.8 m at most on 2026-12-17's machine, 12.7 m on 2026-12-25's (AVX-512); the
+    planar registration (yaw and x, y per step) holds it within 0.43-0.44 m (0.15 m on seed 1). The 6-DoF drift is
+    chaotic: with the level guess (the default since 2026-12-24) and without the prior it was above 2 m on one
+    machine and 1.6 m on the other, which is why only the raw registration's drift is asserted."""
     from super4dr_core.config import from_dict
     from super4dr_core.pipeline import OdometryPipeline, PipelineConfig
     from super4dr_core.sim.config import SimConfig
@@ -149,12 +150,12 @@ def test_planar_registration_holds_the_height_where_the_6dof_one_drifts():
     scans = [sim.radar_scan(k).scan for k in range(len(sim.radar_times))]
     gt = sim.ground_truth(sim.radar_times)
     result = {}
-    for name, registration in (("6dof_without_prior", {"motion_prior_std": []}), ("planar", {"planar": True})):
+    for name, registration in (("6dof", {"motion_prior_std": [], "level_guess": False}), ("planar", {"planar": True})):
         p = OdometryPipeline(from_dict(PipelineConfig, {"extrinsics": sim.extrinsics(), "registration": registration}))
         for s in scans:
             p.process(s)
         result[name] = np.abs(p.trajectory().poses[:, 2, 3] - gt.poses[:, 2, 3]).max()
-    assert result["6dof_without_prior"] > 2.0 and result["planar"] < 1.0, result
+    assert result["6dof"] > 2.0 and result["planar"] < 1.0, result
 
 
 def test_motion_prior_needs_six_positive_values():
