@@ -53,7 +53,7 @@ def evaluate(ckpt: Path, bag: Path, planar: bool = False, yaw: bool = False) -> 
     ablation tables); with `planar`, also refined by the planar registration ("planar": the step's yaw from the
     network, x, y from the registration, roll, pitch and height kept; `registration.planar`); with `yaw`, also
     refined with the registration's heading under the network's tilt ("yaw": `model.yaw: registration`, the
-    default mode)."""
+    default mode); with both, also by the planar registration with the registration's heading ("planar_yaw")."""
     from super4dr_core.eval.trajectory import evaluate_odometry
     from super4dr_core.io.bags import BagReader
     from super4dr_core.odometry import OdometryConfig, RadarOdometry
@@ -68,6 +68,8 @@ def evaluate(ckpt: Path, bag: Path, planar: bool = False, yaw: bool = False) -> 
         modes.append(("planar", True, True, "network"))
     if yaw:
         modes.append(("yaw", True, False, "registration"))
+    if planar and yaw:
+        modes.append(("planar_yaw", True, True, "registration"))
     for name, refine, flat, heading in modes:
         odo = RadarOdometry(from_dict(OdometryConfig, {"model": {"path": str(ckpt), "refine": refine, "yaw": heading},
                                                        "registration": {"planar": flat}}))
@@ -81,7 +83,7 @@ def report(row: dict) -> None:
     print(f"{row['variant']:24s} network t_rel {row['network_t_rel']:.4f} r_rel {row['network_r_rel']:.4f} | "
           f"refined t_rel {row['refined_t_rel']:.4f} r_rel {row['refined_r_rel']:.4f}"
           + "".join(f" | {mode} t_rel {row[f'{mode}_t_rel']:.4f} r_rel {row[f'{mode}_r_rel']:.4f}"
-                    for mode in ("planar", "yaw") if f"{mode}_t_rel" in row), flush=True)
+                    for mode in ("planar", "yaw", "planar_yaw") if f"{mode}_t_rel" in row), flush=True)
 
 
 METRICS = ("network_t_rel", "network_r_rel", "refined_t_rel", "refined_r_rel")

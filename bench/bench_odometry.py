@@ -1,6 +1,6 @@
 """Benchmark: our geometric odometry (6-DoF, and `registration.planar`: yaw and x, y steps, `geometric_planar`),
-the learned estimator (network step refined by the registration, keeping the network's roll and pitch under the
-registration's heading (`learned`, the default, `model.yaw: registration`), the network's whole rotation
+the learned estimator (network step refined by the registration, keeping the network's roll, pitch and height under
+the registration's heading and x, y (`learned`, the default, `model.yaw: registration`), the network's whole rotation
 (`learned_net_yaw`, `model.yaw: network`, the default before 2026-12-25) or the registration's (`learned_reg`;
 `learned_reg_planar` with the planar registration), and the network alone) and KISS-ICP (Python API,
 frame-to-map, voxel 0.5 m, max range 100 m) on the same frames of every bag in a data folder, in one process.

@@ -14,7 +14,8 @@ minus untrained, per seed) against that spread. Slow: about 5 x 4 min per seed o
 --planar also evaluates every network (trained and untrained) refined by the planar registration
 (`registration.planar`: the network's yaw, the registration's x, y), reported as planar_t_rel / planar_r_rel;
 --yaw with the registration's heading under the network's tilt (`model.yaw: registration`, the default mode), as
-yaw_t_rel / yaw_r_rel (`make bench-loo` passes it).
+yaw_t_rel / yaw_r_rel (`make bench-loo` passes it); both: also the planar registration with the registration's
+heading, as planar_yaw_t_rel / planar_yaw_r_rel.
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ from super4dr_core.odometry.train import (  # noqa: E402
     train,
 )
 
-EXTRA = ("planar_t_rel", "planar_r_rel", "yaw_t_rel", "yaw_r_rel")
+EXTRA = ("planar_t_rel", "planar_r_rel", "yaw_t_rel", "yaw_r_rel", "planar_yaw_t_rel", "planar_yaw_r_rel")
 
 
 def summarise(rows: list[dict]) -> dict:

@@ -44,8 +44,8 @@ super4dr_odometry:
     model:                        # the learned estimator (super4dr train); empty path: geometric only
       path: ""
       refine: true                # the network's step guides the scan-to-map registration; false: network alone
-      rotation: network           # refined: keep the network's rotation (translation from the registration) or registration
-      tilt: network               # with rotation network: roll/pitch from the network (planar) or registration (slopes)
+      rotation: network           # refined: keep the network's rotation (x, y from the registration) or the registration's
+      tilt: network               # rotation network: roll/pitch/height from the network (planar: level) or registration
       yaw: registration           # with rotation network: the step's yaw from the registration (its heading) or the network
       step_std: [0.05, 0.05, 0.05, 0.1, 0.1, 0.2]   # network alone: per-step std x y z (m) roll pitch yaw (deg)
       threads: 1                  # torch threads; one is fastest for a 256-point pair

@@ -483,6 +483,35 @@ def test_refined_learned_mode_takes_its_yaw_from_the_registration(tmp_path):
     assert abs(est["registration"][-1, 1] - 0.05 * (len(scans) - 1)) < 0.2, est["registration"][-1]
 
 
+def test_refined_learned_mode_keeps_the_networks_height_with_its_tilt(tmp_path):
+    """`model.tilt: network` (the default): a step's height (its z) is the network's, as its roll and pitch are
+    (a planar network: level ground; held out on the VoD bags t_rel 0.0292 -> 0.0255); `tilt: registration` takes
+    all three from the registration. A stand-in network with the true steps plus a climb of 5 cm a step, on a level
+    street: with its tilt the poses climb with it, with the registration's they stay on the street."""
+    save_untrained(from_dict(TrainConfig, {"network": TINY}), tmp_path / "untrained.pt")
+    scans, truth = simple_world.scans(40, seed=4)
+    steps = [np.eye(4)] + [np.linalg.inv(a) @ b for a, b in zip(truth[:-1], truth[1:])]
+
+    class Climbing:
+        k = 0
+
+        def step(self, scan, prior, velocity_mps=None):
+            step = steps[self.k].copy()
+            step[2, 3] += 0.05 if self.k else 0.0
+            self.k += 1
+            return step
+
+    true_height = (np.linalg.inv(truth[0]) @ truth[-1])[2, 3]
+    height = {}
+    for tilt in ("network", "registration"):
+        odo = RadarOdometry(from_dict(OdometryConfig, {"model": {"path": str(tmp_path / "untrained.pt"),
+                                                                 "tilt": tilt}}))
+        odo.learned = Climbing()
+        height[tilt] = [odo.register_scan(s) for s in scans][-1][2, 3] - true_height
+    assert abs(true_height) < 0.1 and height["network"] == pytest.approx(0.05 * (len(scans) - 1), abs=0.1), height
+    assert abs(height["registration"]) < 0.5, height
+
+
 def test_odometry_cli_with_a_model(tiny_checkpoint, tmp_path):
     tmp, _, _ = tiny_checkpoint
     r = run([exe("super4dr"), "odometry", str(tmp / "rec"), "--model", str(tmp / "ckpt.pt"), "--gt-topic",

@@ -122,15 +122,16 @@ class ModelConfig:
     """The learned estimator: a checkpoint of `super4dr train` (empty: none). `refine`: the network's step is the
     motion guess of the scan-to-map registration (which then runs as usual); off: the network's poses alone.
     `rotation` (refined mode): whose rotation the step keeps, the network's (translation from the registration:
-    measured best, the network drifts half as much in rotation; by default its roll and pitch under the
-    registration's heading, `tilt` and `yaw`) or the registration's."""
+    measured best, the network drifts half as much in rotation; by default its roll, pitch and height under the
+    registration's heading and x, y, `tilt` and `yaw`) or the registration's."""
 
     path: str = ""  # checkpoint of `super4dr train` (empty: the geometric estimator)
     refine: bool = True  # the network's step refined by the scan-to-map registration (off: the network alone)
     rotation: Literal["network", "registration"] = "network"  # whose rotation a refined step keeps
-    # with rotation "network": the roll and pitch of a step, the network's (planar: its first tilt is kept) or the
-    # registration's (tracks slopes; on the shared VoD bags it doubles r_rel, 0.034 -> 0.070 deg/m: the
-    # registration's tilt drifts under a radar's narrow elevation)
+    # with rotation "network": the roll, pitch and height (z) of a step, the network's (planar: its first tilt and
+    # its height are kept: level ground) or the registration's (tracks slopes; on the shared VoD bags it doubles
+    # r_rel, 0.034 -> 0.070 deg/m: the registration's tilt drifts under a radar's narrow elevation). The network's
+    # height too lowers the held-out VoD t_rel from 0.0292 to 0.0255 m/m, r_rel unchanged (docs/odometry.md)
     tilt: Literal["network", "registration"] = "network"
     # with rotation "network": the yaw of a step, the registration's (solved from the network's guess; with tilt
     # "network", the network's roll and pitch under the registration's heading: held out on the VoD bags, r_rel

@@ -353,6 +353,10 @@ class RadarOdometry:
                 net, reg = R_last.T @ T_pred[:3, :3], R_last.T @ T[:3, :3]
                 tilt, yaw = (reg, net) if model.tilt == "registration" else (net, reg)
                 T[:3, :3] = R_last @ with_yaw_of(tilt, yaw)
+            if model.tilt == "network":  # the step's height (its z) is the network's too, as its roll and pitch
+                step = invert(self.last_pose) @ T
+                step[2, 3] = (invert(self.last_pose) @ T_pred)[2, 3]
+                T = self.last_pose @ step
         if reg_cfg.planar:
             T = self.last_pose @ planar_part(invert(self.last_pose) @ T)
         message = ""
