@@ -121,7 +121,7 @@ class DopplerConfig:
 class ModelConfig:
     """The learned estimator: a checkpoint of `super4dr train` (empty: none). `refine`: the network's step is the
     motion guess of the scan-to-map registration (which then runs as usual); off: the network's poses alone.
-    `rotation` (refined mode): whose rotation the step keeps, the network's (translation from the registration:
+    `rotation` (refined mode): whose rotation the step keeps, the network's (x, y from the registration:
     measured best, the network drifts half as much in rotation; by default its roll, pitch and height under the
     registration's heading and x, y, `tilt` and `yaw`) or the registration's."""
 
