@@ -16,7 +16,7 @@
                --multipliers 1 runs the first only (make bench-mapping-convergence: --iterations 1500, the default).
                Held-out PSNR every --eval-every iterations: the gap is given to the long run's end and to its best
                point.
---odometry-poses  issue 22's targets: the demo's job (the node's keyframe spacing, 60 keyframes, 500 iterations, 120k
+--odometry-poses  issue 22's targets: the demo's job (the node's keyframe spacing, 60 keyframes, 400 iterations, 120k
                gaussians, RadarGrowth at the node's 320x240 with its coarse-to-fine schedule) on the demo recording and
                a second seed (--seeds), from the odometry's poses (--registration: planar, as the demo's odom_node;
                6dof, the node's default) and from the ground truth; maps compared with the reference after the
@@ -117,7 +117,7 @@ def demo_job(seed: int, poses: str, registration: str, refine_poses: bool = Fals
     rec, _ = cached_recording("out/demo/cache", from_dict(SimConfig, {"seed": seed}), progress=True)
     config = recording_config(rec, planar=registration == "planar")
     inp = load_recording(rec, poses=poses, config=config, keyframes=GatherConfig(), max_keyframes=60)
-    cfg = from_dict(MapOptimizerConfig, {"iterations": 500, "max_gaussians": 120_000,
+    cfg = from_dict(MapOptimizerConfig, {"iterations": 400, "max_gaussians": 120_000,  # the demo's (demo.py)
                                          "poses": {"enabled": refine_poses}})
     opt = MapOptimizer(cfg)
     res = opt.run(inp.points, inp.keyframes)

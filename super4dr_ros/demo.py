@@ -108,7 +108,7 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--bag", type=Path, default=None, help="recording to replay instead of the default")
     ap.add_argument("--rate", type=float, default=2.0, help="replay rate")
     ap.add_argument("--seconds", type=float, default=DEMO_SCENE["seconds"], help="length of the simulated drive")
-    ap.add_argument("--iterations", type=int, default=500, help="map optimization iterations")
+    ap.add_argument("--iterations", type=int, default=400, help="map optimization iterations")
     ap.add_argument("--max-keyframes", type=int, default=60, help="keyframes given to the optimization")
     ap.add_argument("--max-gaussians", type=int, default=120_000)
     ap.add_argument("--width", type=int, default=None,
@@ -244,7 +244,12 @@ def _collect_map(demo: _Demo, probe: Any) -> None:
 
     maps = probe.record(PointCloud2, f"{MAP_NODE}/optimized_map", latched=True)
     status = probe.record(DiagnosticArray, f"{MAP_NODE}/status")
-    probe.spin_until(lambda: False, 1.0)  # the last scans and images reach the spool
+    # the last poses reach the gatherer (the node counts them on /diagnostics, once a status period); the scans and
+    # images were sent before them
+    got, seen = probe.wait_diagnostics({"poses_received": demo.n_scans}, 30.0)
+    if not got:
+        print(f"demo: map_optimizer_node counted {seen['poses_received']} of {demo.n_scans} odometry poses after "
+              "30 s; optimizing what it gathered", flush=True)
     t = time.monotonic()
     started = probe.trigger(f"{MAP_NODE}/optimize")
     print(f"demo: {MAP_NODE}/optimize -> {started.message}", flush=True)
