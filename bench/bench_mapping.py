@@ -113,11 +113,14 @@ def demo_job(seed: int, poses: str, registration: str, refine_poses: bool = Fals
     from super4dr_core.mapping.inputs import recording_config
     from super4dr_core.sim.config import SimConfig
     from super4dr_core.sim.record import cached_recording
+    from super4dr_ros.demo import DEMO_JOB
 
     rec, _ = cached_recording("out/demo/cache", from_dict(SimConfig, {"seed": seed}), progress=True)
     config = recording_config(rec, planar=registration == "planar")
-    inp = load_recording(rec, poses=poses, config=config, keyframes=GatherConfig(), max_keyframes=60)
-    cfg = from_dict(MapOptimizerConfig, {"iterations": 400, "max_gaussians": 120_000,  # the demo's (demo.py)
+    inp = load_recording(rec, poses=poses, config=config, keyframes=GatherConfig(),
+                         max_keyframes=DEMO_JOB["max_keyframes"])
+    cfg = from_dict(MapOptimizerConfig, {"iterations": DEMO_JOB["iterations"],
+                                         "max_gaussians": DEMO_JOB["max_gaussians"],
                                          "poses": {"enabled": refine_poses}})
     opt = MapOptimizer(cfg)
     res = opt.run(inp.points, inp.keyframes)

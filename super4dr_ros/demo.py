@@ -31,6 +31,8 @@ import numpy as np
 from super4dr_ros.procs import NodeNotReady, log_tail, start, stop, wait_ready
 
 DEMO_SCENE = {"scene": "street", "seed": 0, "seconds": 30.0}
+# the map job the demo asks map_optimizer_node for (bench_mapping.demo_job runs the same offline)
+DEMO_JOB = {"iterations": 400, "max_keyframes": 60, "max_gaussians": 120_000}
 
 
 def _pick_recording(out: Path, bag: Path | None, seconds: float) -> tuple[Path, str]:
@@ -108,9 +110,10 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--bag", type=Path, default=None, help="recording to replay instead of the default")
     ap.add_argument("--rate", type=float, default=2.0, help="replay rate")
     ap.add_argument("--seconds", type=float, default=DEMO_SCENE["seconds"], help="length of the simulated drive")
-    ap.add_argument("--iterations", type=int, default=400, help="map optimization iterations")
-    ap.add_argument("--max-keyframes", type=int, default=60, help="keyframes given to the optimization")
-    ap.add_argument("--max-gaussians", type=int, default=120_000)
+    ap.add_argument("--iterations", type=int, default=DEMO_JOB["iterations"], help="map optimization iterations")
+    ap.add_argument("--max-keyframes", type=int, default=DEMO_JOB["max_keyframes"],
+                    help="keyframes given to the optimization")
+    ap.add_argument("--max-gaussians", type=int, default=DEMO_JOB["max_gaussians"])
     ap.add_argument("--width", type=int, default=None,
                     help="render width of the map optimization (default: the node's, 320)")
     ap.add_argument("--no-mapping", action="store_true", help="odometry only")

@@ -354,9 +354,8 @@ class RadarOdometry:
                 tilt, yaw = (reg, net) if model.tilt == "registration" else (net, reg)
                 T[:3, :3] = R_last @ with_yaw_of(tilt, yaw)
             if model.tilt == "network":  # the step's height (its z) is the network's too, as its roll and pitch
-                to_last = invert(self.last_pose)
-                step = to_last @ T
-                step[2, 3] = (to_last @ T_pred)[2, 3]
+                step = invert(self.last_pose) @ T
+                step[2, 3] = delta_pred[2, 3]  # T_pred's step
                 T = self.last_pose @ step
         if reg_cfg.planar:
             T = self.last_pose @ planar_part(invert(self.last_pose) @ T)
