@@ -101,10 +101,11 @@ def quality(iterations: int) -> dict:
     return out
 
 
-def demo_job(seed: int, poses: str, registration: str, refine_poses: bool = False) -> dict:
-    """The demo's map job offline on the street of `seed` (30 s): odometry ("planar" or "6dof" registration) or
-    ground-truth poses; the raw and optimized maps against the reference moved into the odometry frame.
-    `refine_poses`: with the keyframe pose refinement (`poses.enabled`)."""
+def demo_job(seed: int, poses: str, registration: str, refine_poses: bool = True) -> dict:
+    """The demo's map job offline (map_optimizer_node's optimizer defaults and the demo's job) on the street of `seed`
+    (30 s): odometry ("planar" or "6dof" registration) or ground-truth poses; the raw and optimized maps against the
+    reference moved into the odometry frame. `refine_poses`: with the node's keyframe pose refinement
+    (`poses.enabled`, rotation only)."""
     from super4dr_core.eval.maps import evaluate_maps_in_views
     from super4dr_core.eval.trajectory import world_in_odom
     from super4dr_core.geometry import transform_points
@@ -113,6 +114,7 @@ def demo_job(seed: int, poses: str, registration: str, refine_poses: bool = Fals
     from super4dr_core.mapping.inputs import recording_config
     from super4dr_core.sim.config import SimConfig
     from super4dr_core.sim.record import cached_recording
+    from super4dr_ros.config import node_optimizer_config
     from super4dr_ros.demo import DEMO_JOB
 
     rec, _ = cached_recording("out/demo/cache", from_dict(SimConfig, {"seed": seed}), progress=True)
@@ -121,7 +123,7 @@ def demo_job(seed: int, poses: str, registration: str, refine_poses: bool = Fals
                          max_keyframes=DEMO_JOB["max_keyframes"])
     cfg = from_dict(MapOptimizerConfig, {"iterations": DEMO_JOB["iterations"],
                                          "max_gaussians": DEMO_JOB["max_gaussians"],
-                                         "poses": {"enabled": refine_poses}})
+                                         "poses": {"enabled": refine_poses}}, base=node_optimizer_config())
     opt = MapOptimizer(cfg)
     res = opt.run(inp.points, inp.keyframes)
     m = evaluate(res, inp, opt)
@@ -140,12 +142,13 @@ def demo_job(seed: int, poses: str, registration: str, refine_poses: bool = Fals
     return out
 
 
-def odometry_poses(seeds: list[int], registrations: list[str], refine_poses: bool = False) -> dict:
+def odometry_poses(seeds: list[int], registrations: list[str], refine_poses: bool = True) -> dict:
     """The demo's job from ground-truth poses and from each registration's odometry (`refine_poses`: the odometry
-    runs with the keyframe pose refinement) on each street seed, against issue 22's targets."""
+    runs with the keyframe pose refinement, as map_optimizer_node's default; the ground-truth-pose run, the
+    reference, without it) on each street seed, against issue 22's targets."""
     out = {}
     for seed in seeds:
-        gt = demo_job(seed, "ground_truth", "6dof")
+        gt = demo_job(seed, "ground_truth", "6dof", refine_poses=False)
         row = {"ground_truth": gt}
         for reg in registrations:
             o = demo_job(seed, "odometry", reg, refine_poses=refine_poses)
@@ -277,8 +280,9 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="--odometry-poses: street seeds")
     ap.add_argument("--registration", nargs="+", choices=("planar", "6dof"), default=["planar"],
                     help="--odometry-poses: the odometry's registration")
-    ap.add_argument("--refine-poses", dest="refine_poses", action="store_true",
-                    help="--odometry-poses: the odometry runs with the keyframe pose refinement (poses.enabled)")
+    ap.add_argument("--no-refine-poses", dest="refine_poses", action="store_false",
+                    help="--odometry-poses: the odometry runs without the keyframe pose refinement (map_optimizer_node "
+                         "refines them by default)")
     ap.add_argument("--scene", choices=sorted(SCENES), default="street", help="--ablation: the scene")
     ap.add_argument("--multipliers", default="1,4", help="--convergence: the run lengths, in --iterations")
     ap.add_argument("--eval-every", dest="eval_every", type=int, default=250,

@@ -40,10 +40,10 @@ super4dr_map_optimizer:
         depth_normal_loss: true
         multiview: true
       poses:                        # keyframe pose refinement: a per-keyframe SE(3) correction learned with the map
-        enabled: false              # on: refined poses land beside the map (keyframe_poses_refined.tum)
+        enabled: true               # refined poses land beside the map (keyframe_poses_refined.tum)
         start_iter: 100             # frozen before: the gaussians settle on the odometry's poses first
         lr_rotation: 0.001          # rad per Adam step
-        lr_translation: 0.001       # scene scale per Adam step
+        lr_translation: 0.0         # scene scale per Adam step (0: the odometry's translation kept)
         final_lr_fraction: 1.0      # the rates decay to this fraction by the end of the run (1: constant)
         reg_weight: 0.01            # pull toward the odometry's pose
       heldout_align:                # held-out views' poses aligned to their images (map frozen) for the *_aligned metrics

@@ -98,20 +98,25 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
     return value
 
 
-def from_dict(cls: type[C], data: dict[str, Any] | None, *, prefix: str = "") -> C:
-    """Build config `cls` from a nested dict; unknown keys and wrong types raise ConfigError."""
+def from_dict(cls: type[C], data: dict[str, Any] | None, *, prefix: str = "", base: C | None = None) -> C:
+    """Build config `cls` from a nested dict; unknown keys and wrong types raise ConfigError. The keys left out keep
+    `base`'s values (default `cls()`), at every level: a section's own defaults (a field's default_factory, e.g.
+    the map node's optimizer) hold for the keys a partial mapping does not name."""
     data = dict(data or {})
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - names)
     if unknown:
         raise ConfigError(f"unknown config key(s) {[prefix + u for u in unknown]}; known: {sorted(names)}")
-    kwargs = {k: _coerce(v, hints[k], prefix + k) for k, v in data.items()}
+    base = cls() if base is None else base
+    kwargs = {k: from_dict(hints[k], v, prefix=prefix + k + ".", base=getattr(base, k))
+              if _is_config(hints[k]) and isinstance(v, dict) else _coerce(v, hints[k], prefix + k)
+              for k, v in data.items()}
     for f in dataclasses.fields(cls):
         error = range_error(prefix + f.name, kwargs.get(f.name), f.metadata.get("range", (None, None)))
         if error:
             raise ConfigError(error)
-    obj = cls(**kwargs)
+    obj = dataclasses.replace(base, **kwargs)
     validate = getattr(obj, "validate", None)
     if validate is not None:
         validate()
@@ -229,16 +234,17 @@ def _kind(tp: Any) -> tuple[str, tuple[str, ...]]:
     return {bool: "bool", int: "int", float: "float"}.get(tp, "str"), ()
 
 
-def describe(cls: type, prefix: str = "") -> list[ParamSpec]:
-    """Every leaf field of config `cls` as a ParamSpec, dotted names, defaults from `cls()`."""
+def describe(cls: type, prefix: str = "", default: Any = None) -> list[ParamSpec]:
+    """Every leaf field of config `cls` as a ParamSpec, dotted names, defaults from `default` (`cls()`; a section's
+    from its parent's, so a field's default_factory holds)."""
     hints = typing.get_type_hints(cls)
-    default = cls()
+    default = cls() if default is None else default
     docs = field_docs(cls)
     specs: list[ParamSpec] = []
     for f in dataclasses.fields(cls):
         tp = hints[f.name]
         if _is_config(tp):
-            specs += describe(tp, prefix + f.name + ".")
+            specs += describe(tp, prefix + f.name + ".", getattr(default, f.name))
             continue
         if typing.get_origin(tp) is dict or tp is dict:
             continue  # free-form (e.g. a strategy's overrides): YAML only, not a parameter

@@ -9,7 +9,7 @@ from msg_adapters.fields import FieldConfig
 from super4dr_core.config import bounded
 from super4dr_core.errors import ConfigError
 from super4dr_core.frames import ExtrinsicsConfig, FramesConfig, radar_extrinsic_names
-from super4dr_core.mapping.config import GatherConfig, MapOptimizerConfig
+from super4dr_core.mapping.config import GatherConfig, MapOptimizerConfig, PoseRefineConfig
 from super4dr_core.pipeline import PipelineConfig
 
 
@@ -50,6 +50,13 @@ class MapNodeInputConfig:
     image_transport: Literal["raw", "compressed", "both"] = "both"  # camera/image_raw and/or .../compressed
 
 
+def node_optimizer_config() -> MapOptimizerConfig:
+    """The node's optimizer defaults: the library's, with the keyframe pose refinement on for the rotation only. The
+    node's poses are the odometry's, whose translation (Doppler velocity, scan registration) beats what the images'
+    gradients make of it, while its rotation is the noisier part (docs/mapping.md, 2026-12-25, evening)."""
+    return MapOptimizerConfig(poses=PoseRefineConfig(enabled=True, lr_translation=0.0))
+
+
 @dataclass
 class MapNodeConfig:
     """Parameters of map_optimizer_node (node super4dr_map_optimizer); dotted names mirror these fields."""
@@ -67,4 +74,4 @@ class MapNodeConfig:
     map_voxel_m: float = bounded(0.3, 0.01)  # the radar map handed to the optimizer (as odom_node's map)
     max_keyframes: int = bounded(0, 0)  # keyframes given to a job (evenly picked; 0: all)
     status_period_s: float = bounded(1.0, 0.05)  # ~/status and /diagnostics published this often (s)
-    optimizer: MapOptimizerConfig = field(default_factory=MapOptimizerConfig)
+    optimizer: MapOptimizerConfig = field(default_factory=node_optimizer_config)

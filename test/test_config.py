@@ -61,3 +61,22 @@ def test_every_node_parameter_is_described_with_its_kind_and_default():
     assert specs["fields.velocity_aliases"].kind == "str_list"
     # a comment block above a field, not the previous field's inline comment
     assert specs["map.path_max_poses"].description.startswith("the published path (nav_msgs/Path)")
+
+
+def test_a_sections_own_defaults_hold_where_a_mapping_leaves_keys_out():
+    """map_optimizer_node refines the keyframe rotations by default (its poses are the odometry's) while the
+    library's optimizer does not: the node's declared parameters, a partial mapping and its shipped file all keep
+    that."""
+    from super4dr_core.config import describe
+    from super4dr_core.mapping.config import MapOptimizerConfig
+    from super4dr_ros.config import MapNodeConfig
+
+    assert not MapOptimizerConfig().poses.enabled and MapNodeConfig().optimizer.poses.enabled
+    declared = {s.name: s.default for s in describe(MapNodeConfig)}
+    assert declared["optimizer.poses.enabled"] is True and declared["optimizer.poses.lr_translation"] == 0.0
+    assert declared["optimizer.iterations"] == MapOptimizerConfig().iterations
+    cfg = from_dict(MapNodeConfig, {"optimizer": {"iterations": 5, "poses": {"reg_weight": 0.1}}})
+    assert cfg.optimizer.poses.enabled and cfg.optimizer.poses.lr_translation == 0.0
+    assert cfg.optimizer.poses.reg_weight == 0.1 and cfg.optimizer.iterations == 5
+    assert cfg.optimizer.width == MapNodeConfig().optimizer.width and cfg.keyframes == MapNodeConfig().keyframes
+    assert load_yaml(MapNodeConfig, ROOT / "config" / "map_optimizer.yaml") == MapNodeConfig()

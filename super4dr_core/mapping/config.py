@@ -81,7 +81,7 @@ class PoseRefineConfig:
     """Keyframe pose refinement (super4dr_core.mapping.poses): a per-keyframe SE(3) correction of the camera pose
     learned with the gaussians, regularized toward the input (odometry) pose."""
 
-    enabled: bool = False  # off by default: no gain on the demo's odometry poses (docs/mapping.md)
+    enabled: bool = False  # off for given poses; map_optimizer_node's default: on, rotation only
     start_iter: int = bounded(100, 0)  # frozen before: the gaussians settle on the input poses first
     lr_rotation: float = bounded(1e-3, 0.0)  # Adam learning rate of the rotation vector (rad)
     lr_translation: float = bounded(1e-3, 0.0)  # Adam learning rate of the translation (x scene scale)
