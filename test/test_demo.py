@@ -33,6 +33,15 @@ def test_demo_simulates_replays_and_reports(tmp_path):
     assert set(metrics["maps"]) == {"radar map (odom_node)", "optimized map (map_optimizer_node)"}
     assert all(m["fscore"] > 0 for m in metrics["maps"].values())
     assert (out / "maps" / "job_000" / "gaussians.ply").exists()
+    # map_optimizer_node refines the keyframe rotations by default: the job ran so, wrote the refined poses beside
+    # the map, and the report has their error against the truth
+    from super4dr_core.config import load_yaml
+    from super4dr_core.mapping.config import MapOptimizerConfig
+
+    job = load_yaml(MapOptimizerConfig, out / "maps" / "job_000" / "config.yaml")
+    assert job.poses.enabled and job.poses.lr_translation == 0.0 and job.iterations == 60
+    assert (out / "maps" / "job_000" / "keyframe_poses_refined.tum").exists()
+    assert set(metrics["keyframe_pose_error"]) == {"input", "refined"}
     report = (out / "report.md").read_text()
     for needle in ("## Odometry", "## Maps", "## Map optimization", "## Timings", "![render](renders/"):
         assert needle in report, needle
