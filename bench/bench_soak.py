@@ -374,6 +374,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=None, help="JSON (default out/bench/soak_<mode>.json)")
     args = ap.parse_args(argv)
     args.out = args.out or Path(f"out/bench/soak_{args.mode}.json")
+    if args.out.suffix != ".json":  # the run's folder is the JSON's path without its suffix
+        ap.error(f"--out must name a .json file, got {args.out}")
     apply_loopback_env(int(os.environ.get("ROS_DOMAIN_ID", "77")))
     r = soak(args)
     lat, rss, sp = r["latency_ms"], r["rss_mb"], r["spool"]
